@@ -1,0 +1,56 @@
+"""Exceptions of mhad_ext.
+
+Every error a user can meet names the file (and where known the line or byte), what was
+expected, and how to fix it. The pipeline engine catches :class:`MhadExtError` per sequence,
+records it as that sequence's failure reason, and carries on with the others.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class MhadExtError(Exception):
+    """Base class: a problem the user can act on, with the file and the fix."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None,
+                 line: int | None = None, byte: int | None = None, fix: str | None = None):
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.byte = byte
+        self.fix = fix
+        self.reason = message
+        super().__init__(self._compose())
+
+    def _compose(self) -> str:
+        where = ""
+        if self.path is not None:
+            where = self.path
+            if self.line is not None:
+                where += f", line {self.line}"
+            if self.byte is not None:
+                where += f", byte {self.byte}"
+            where += ": "
+        text = where + self.reason
+        if self.fix:
+            text += f" Fix: {self.fix}"
+        return text
+
+
+class InputError(MhadExtError):
+    """A raw input file (MHAD, CMU, OpenPose JSON, published release) is missing or malformed."""
+
+
+class ShardError(MhadExtError):
+    """An HDF5 shard is missing, corrupt, or does not follow the schema."""
+
+
+class FormatVersionError(ShardError):
+    """A shard was written with a different ``format_version`` than this reader supports."""
+
+
+class ConfigError(MhadExtError):
+    """A pipeline TOML or a ``--set`` override is invalid."""
+
+
+class StageError(MhadExtError):
+    """A stage could not compute a sequence (degenerate data, mismatched lengths, ...)."""
