@@ -1,0 +1,300 @@
+"""The ``mhad_ext`` command.
+
+    mhad_ext build [--pipeline P] [--stage NAME] [--raw-root PATH] [--out DIR] [--only GLOB]
+                   [--force] [--dry-run] [--workers N | --scheduler tcp://HOST:PORT]
+                   [--set section.key=value ...]
+    mhad_ext status [--out DIR] [-v]
+    mhad_ext validate PATH
+    mhad_ext info PATH
+    mhad_ext synth --out DIR [--subjects 2 --actions 3 --repetitions 1 --seed 0]
+    mhad_ext check-raw --raw-root PATH
+
+Exit codes: 0 success, 1 some sequences failed or files are bad, 2 usage or configuration error.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+from . import __version__
+from .errors import MhadExtError
+
+DEFAULT_OUT = "out"
+
+
+def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pipeline", help="pipeline TOML (default: pipelines/mhad_extended.toml)")
+    p.add_argument("--raw-root", help="raw input folder (default: $MHAD_ROOT, else the "
+                   "pipeline's default input, e.g. the embedded synthetic tree)")
+    p.add_argument("--out", default=os.environ.get("MHAD_EXT_OUT", DEFAULT_OUT),
+                   help="output root (default: ./out or $MHAD_EXT_OUT)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="override a pipeline parameter")
+    p.add_argument("--only", metavar="GLOB", help="only sequences matching GLOB (comma-separated)")
+    p.add_argument("--stage", help="build only up to and including this stage")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mhad_ext", description="Build, check and load the "
+                                 "extended Berkeley MHAD.")
+    ap.add_argument("--version", action="version", version=f"mhad_ext {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("build", help="build every stage (or up to --stage), skipping what is "
+                       "up to date")
+    _add_pipeline_args(b)
+    b.add_argument("--force", action="store_true", help="recompute even up-to-date shards")
+    b.add_argument("--dry-run", action="store_true", help="print what would run and why")
+    g = b.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=1,
+                   help="parallel workers (a Dask LocalCluster when > 1)")
+    g.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://HOST:PORT")
+    b.add_argument("--executor", choices=("serial", "processes", "dask"),
+                   help="override the executor choice (default: serial for 1 worker, dask else)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    s = sub.add_parser("status", help="per stage: up to date, stale, missing, failed")
+    _add_pipeline_args(s)
+    s.add_argument("-v", "--verbose", action="store_true", help="the reason for every sequence")
+
+    v = sub.add_parser("validate", help="check schema, sha256 and every chunk of shards")
+    v.add_argument("path", help="a shard, a stage folder, a dataset version folder or an output "
+                   "root")
+
+    i = sub.add_parser("info", help="a human summary of a dataset or shard")
+    i.add_argument("path")
+    i.add_argument("--stage", help="the stage to describe (default: the final stage)")
+
+    y = sub.add_parser("synth", help="write a small synthetic MHAD-format raw tree")
+    y.add_argument("--out", required=True, help="folder to create")
+    y.add_argument("--subjects", type=int, default=2)
+    y.add_argument("--actions", type=int, default=3)
+    y.add_argument("--repetitions", type=int, default=1)
+    y.add_argument("--seed", type=int, default=0)
+    y.add_argument("--seconds", type=float, default=None, help="motion length per sequence")
+
+    c = sub.add_parser("check-raw", help="report what a raw MHAD copy lacks")
+    c.add_argument("--raw-root", required=True)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except MhadExtError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished shards are kept; re-run the same command to resume",
+              file=sys.stderr)
+        return 130
+
+
+# --- build / status ------------------------------------------------------------------------
+def _resolve_raw_root(args, config, *, generate: bool) -> Path | None:
+    if args.raw_root:
+        return Path(args.raw_root)
+    if os.environ.get("MHAD_ROOT"):
+        return Path(os.environ["MHAD_ROOT"])
+    if config.default_input == "synthetic":
+        from .synth.tree import ensure_synthetic_tree, synthetic_tree_path
+
+        if generate:
+            return ensure_synthetic_tree(config.synthetic, log=print)
+        path = synthetic_tree_path(config.synthetic)
+        return path if path.is_dir() else None
+    return None
+
+
+def _make_build(args, *, generate: bool):
+    from .pipeline.config import load_pipeline
+    from .pipeline.engine import Build, last_raw_root
+
+    config = load_pipeline(args.pipeline, args.overrides)
+    raw = _resolve_raw_root(args, config, generate=generate)
+    if raw is None and not generate:
+        last = last_raw_root(Path(args.out) / config.dataset / config.version)
+        raw = Path(last) if last else None
+    return Build(config, args.out, raw, target=args.stage, only=args.only,
+                 force=getattr(args, "force", False))
+
+
+def cmd_build(args) -> int:
+    from .pipeline.executors import executor
+
+    build = _make_build(args, generate=True)
+    plan = build.make_plan()
+    if args.dry_run:
+        _print_plan(plan, verbose=True, verb="would run")
+        return 0
+    kind = args.executor or ("dask" if (args.workers > 1 or args.scheduler) else "serial")
+    print(f"building {build.config.dataset} {build.config.version} into {build.version_dir} "
+          f"from {build.raw_root} ({kind}, {args.workers} worker(s))")
+    with executor(kind, args.workers, args.scheduler) as submit_all:
+        summaries = build.run(submit_all, progress=not args.no_progress, executor_name=kind)
+    return _print_summary(summaries)
+
+
+def _print_plan(plan, *, verbose: bool, verb: str) -> None:
+    for stage, items in plan.items():
+        counts = Counter(i.state for i in items)
+        parts = ", ".join(f"{n} {state}" for state, n in sorted(counts.items())) or "no sequences"
+        print(f"{stage}: {len(items)} sequences: {parts}")
+        if verbose:
+            for i in items:
+                if i.needs_run:
+                    print(f"  {verb} {i.seq_id}: {i.reason}")
+                elif verb == "status":
+                    print(f"  up to date {i.seq_id}")
+
+
+def _print_summary(summaries) -> int:
+    print("summary:")
+    failed = 0
+    for s in summaries:
+        print("  " + s.line())
+        for note in s.notes:
+            print("      " + note)
+        failed += s.failed + s.blocked
+    fails = [(s.stage, f) for s in summaries for f in s.failures]
+    if fails:
+        print(f"{len(fails)} sequence(s) failed:")
+        for stage, (seq_id, path, reason) in fails:
+            first = reason.splitlines()[0]
+            print(f"  {stage} {seq_id}: {first}")
+        print("fix the inputs named above and re-run the same command: only these are retried")
+    return 1 if failed else 0
+
+
+def cmd_status(args) -> int:
+    build = _make_build(args, generate=False)
+    print(f"{build.config.dataset} {build.config.version} in {build.version_dir}"
+          f" (raw input: {build.raw_root or 'unknown'})")
+    plan = build.make_plan()
+    _print_plan(plan, verbose=args.verbose, verb="status")
+    return 0
+
+
+# --- validate / info -----------------------------------------------------------------------
+def _shards_to_validate(path: Path):
+    """(shard path, expected sha256 or None) for everything under ``path``."""
+    from .shards.manifest import MANIFEST_NAME, Manifest
+
+    if path.is_file():
+        man_dir = path.parent.parent
+        man = Manifest.load_or_none(man_dir) if (man_dir / MANIFEST_NAME).is_file() else None
+        sha = None
+        if man:
+            for stage in man.data["stages"]:
+                for row in man.rows(stage).values():
+                    if row.get("shard") and man.resolve(row["shard"]) == path:
+                        sha = row.get("sha256")
+        return [(path, sha)]
+    out = []
+    manifests = [path / MANIFEST_NAME] if (path / MANIFEST_NAME).is_file() else \
+        sorted(path.rglob(MANIFEST_NAME))
+    seen = set()
+    for mpath in manifests:
+        man = Manifest.load(mpath.parent)
+        for stage in man.data["stages"]:
+            for row in man.rows(stage).values():
+                if row.get("status") == "ok" and row.get("shard"):
+                    p = man.resolve(row["shard"])
+                    out.append((p, row.get("sha256")))
+                    seen.add(p.resolve())
+    for p in sorted(path.rglob("*.h5")):
+        if p.resolve() not in seen and not p.name.startswith("."):
+            out.append((p, None))
+    return out
+
+
+def cmd_validate(args) -> int:
+    from .shards.store import validate_shard
+
+    path = Path(args.path)
+    if not path.exists():
+        print(f"error: {path}: not found", file=sys.stderr)
+        return 2
+    targets = _shards_to_validate(path)
+    bad = 0
+    for shard, sha in targets:
+        problems = validate_shard(shard, sha)
+        if problems:
+            bad += 1
+            print(f"BAD {shard}")
+            for p in problems:
+                print(f"    {p}")
+    print(f"{len(targets) - bad} of {len(targets)} shard(s) valid" +
+          (f"; {bad} bad: rebuild them with `mhad_ext build` (bad shards are recomputed)"
+           if bad else ""))
+    return 1 if bad or not targets else 0
+
+
+def cmd_info(args) -> int:
+    from .dataset import open_dataset
+    from .shards.manifest import MANIFEST_NAME, Manifest
+
+    path = Path(args.path)
+    ds = open_dataset(path, stage=args.stage)
+    man = Manifest.load_or_none(ds.root) if ds.root and (ds.root / MANIFEST_NAME).is_file() \
+        else None
+    print(f"dataset    {ds.name or '?'} {ds.version}")
+    print(f"stage      {ds.stage}  ({len(ds)} sequences)")
+    if man:
+        d = man.data
+        print(f"written by mhad_ext {d.get('mhad_ext_version')}, shard format "
+              f"{d.get('format_version')}")
+        print(f"stages     " + ", ".join(f"{s} ({sum(r.get('status') == 'ok' for r in man.rows(s).values())} ok)"
+                                         for s in d["stages"]))
+        notes = d.get("release_notes", {}).get(ds.version)
+        if notes:
+            print(f"release    {notes}")
+    if len(ds):
+        first = ds[0]
+        frames = sum(r.get("n_frames", 0) for r in man.rows(ds.stage).values()
+                     if r.get("status") == "ok") if man else sum(s.n_frames for s in ds)
+        print(f"frames     {frames:,} in all, {first.fps:g} Hz")
+        print(f"units      {first.units}; axes: {first.axes}")
+        print(f"source     {first.source}")
+        print(f"joints     {first.n_joints}: " + ", ".join(
+            f"{n}<-{first.joint_names[p] if p >= 0 else 'root'}"
+            for n, p in zip(first.joint_names, first.parents)))
+        print(f"fields     " + ", ".join(f"{k} {v.dtype}{list(v.shape[1:])}"
+                                         for k, v in first.arrays.items()))
+        print(f"params     {first.params}")
+        print("fingerprints")
+        for e in ds.ids[:10]:
+            fp = man.row(ds.stage, e)["fingerprint"] if man else ds[e].fingerprint
+            print(f"  {e}  {fp[:16]}")
+        if len(ds) > 10:
+            print(f"  ... and {len(ds) - 10} more")
+    return 0
+
+
+# --- raw data ------------------------------------------------------------------------------
+def cmd_synth(args) -> int:
+    from .synth.tree import generate_tree
+
+    params = {"subjects": args.subjects, "actions": args.actions,
+              "repetitions": args.repetitions, "seed": args.seed}
+    if args.seconds is not None:
+        params["seconds"] = args.seconds
+    path = generate_tree(Path(args.out), params, log=print)
+    print(f"synthetic MHAD tree written to {path} (see {path / 'SYNTHETIC.md'})")
+    return 0
+
+
+def cmd_check_raw(args) -> int:
+    from .io.mhad_raw import check_raw
+
+    report = check_raw(Path(args.raw_root))
+    print(report.format())
+    return 0 if report.ok else 1
+
+
+COMMANDS = {"build": cmd_build, "status": cmd_status, "validate": cmd_validate,
+            "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw}

@@ -1,0 +1,196 @@
+"""Read-only, lazy access to built or imported datasets, for research code.
+
+    ds = mhad_ext.open_dataset("out/mhad_extended/0.1.0")
+    len(ds); ds.ids; ds["S01_A01_R01"].positions        # (T, J, 3) float32 mm, NaN = missing
+    ds.filter(subject=1, action=[1, 4])
+    ds.to_dataframe()                                   # long format
+    for w in ds.windows(240, step=120): ...             # (240, J, 3) numpy windows
+
+Nothing is read until a sequence is asked for, and every access opens and closes its shard, so a
+Dataset can be shared with worker processes (e.g. a PyTorch DataLoader) safely.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from .errors import ShardError
+from .sequence import Sequence, id_parts
+from .shards.manifest import MANIFEST_NAME, Manifest
+from .shards.store import read_sequence, shard_sequence_ids
+
+_SEMVER = re.compile(r"^(\d+)\.(\d+)\.(\d+)$")
+
+
+@dataclass(frozen=True)
+class _Entry:
+    seq_id: str
+    shard: Path
+    meta: dict
+
+
+def _as_set(v) -> set[int] | None:
+    if v is None:
+        return None
+    items = [v] if isinstance(v, (int, str)) else list(v)
+    return {int(re.sub(r"^[SARsar]", "", str(x))) for x in items}
+
+
+class Dataset:
+    """An ordered, read-only collection of sequences of one stage."""
+
+    def __init__(self, entries: list[_Entry], *, name: str = "", version: str = "",
+                 stage: str = "", root: Path | None = None):
+        self._entries = entries
+        self._index = {e.seq_id: e for e in entries}
+        self.name, self.version, self.stage, self.root = name, version, stage, root
+
+    # --- collection protocol ---------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __iter__(self) -> Iterator[Sequence]:
+        for e in self._entries:
+            yield read_sequence(e.shard, e.seq_id)
+
+    def __contains__(self, seq_id: str) -> bool:
+        return seq_id in self._index
+
+    def __getitem__(self, key: str | int) -> Sequence:
+        if isinstance(key, (int, np.integer)):
+            e = self._entries[key]
+        else:
+            try:
+                e = self._index[key]
+            except KeyError:
+                near = ", ".join(self.ids[:8]) + (" ..." if len(self) > 8 else "")
+                raise KeyError(f"no sequence {key!r} in {self.name} {self.version} "
+                               f"({self.stage}); it has {len(self)}: {near}") from None
+        return read_sequence(e.shard, e.seq_id)
+
+    @property
+    def ids(self) -> list[str]:
+        return [e.seq_id for e in self._entries]
+
+    def __repr__(self) -> str:
+        return (f"Dataset({self.name!r}, version={self.version!r}, stage={self.stage!r}, "
+                f"{len(self)} sequences)")
+
+    # --- selection -------------------------------------------------------------------------
+    def filter(self, subject=None, action=None, repetition=None, kinect=None,
+               ids: Iterable[str] | None = None) -> Dataset:
+        """The sequences matching every given criterion (an int, "S01"/"A04"/"R02", or a list)."""
+        want = {"subject": _as_set(subject), "action": _as_set(action),
+                "repetition": _as_set(repetition)}
+        kin = None if kinect is None else ({kinect} if isinstance(kinect, str) else set(kinect))
+        id_set = None if ids is None else set(ids)
+
+        def keep(e: _Entry) -> bool:
+            parts = {**id_parts(e.seq_id), **{k: e.meta[k] for k in want if k in e.meta}}
+            for k, allowed in want.items():
+                if allowed is not None and parts.get(k) not in allowed:
+                    return False
+            if kin is not None and e.meta.get("kinect") not in kin:
+                return False
+            return id_set is None or e.seq_id in id_set
+
+        return Dataset([e for e in self._entries if keep(e)], name=self.name,
+                       version=self.version, stage=self.stage, root=self.root)
+
+    # --- bulk views ------------------------------------------------------------------------
+    def to_dataframe(self, field: str | None = None):
+        """Long format: sequence, frame, time_s, joint, x, y, z (mm), valid; one row per joint."""
+        import pandas as pd
+
+        frames = []
+        for seq in self:
+            name = field or seq.primary
+            x, m = seq.arrays[name], seq.mask_of(name)
+            t, j = x.shape[:2]
+            frames.append(pd.DataFrame({
+                "sequence": pd.Categorical(np.repeat(seq.id, t * j)),
+                "frame": np.repeat(np.arange(t), j),
+                "time_s": np.repeat(seq.time_s, j),
+                "joint": pd.Categorical.from_codes(np.tile(np.arange(j), t),
+                                                   categories=list(seq.joint_names)),
+                "x": x[..., 0].ravel(), "y": x[..., 1].ravel(), "z": x[..., 2].ravel(),
+                "valid": m.ravel()}))
+        if not frames:
+            return pd.DataFrame(columns=["sequence", "frame", "time_s", "joint", "x", "y", "z",
+                                         "valid"])
+        df = pd.concat(frames, ignore_index=True)
+        df["sequence"] = df["sequence"].astype("category")
+        return df
+
+    def windows(self, frames: int, step: int | None = None, *, field: str | None = None,
+                with_mask: bool = False, with_info: bool = False):
+        """Yield fixed-length (frames, J, 3) float32 windows, ``step`` frames apart.
+
+        Sequences shorter than ``frames`` yield nothing. With ``with_mask`` each item is
+        (positions, mask); with ``with_info`` it is prefixed by (sequence id, start frame).
+        """
+        if frames <= 0 or (step is not None and step <= 0):
+            raise ValueError("frames and step must be positive")
+        step = step or frames
+        for seq in self:
+            name = field or seq.primary
+            x, m = seq.arrays[name], seq.mask_of(name)
+            for start in range(0, x.shape[0] - frames + 1, step):
+                item = (x[start:start + frames], m[start:start + frames]) if with_mask \
+                    else x[start:start + frames]
+                yield ((seq.id, start) + (item if with_mask else (item,))) if with_info else item
+
+
+def _latest_version(folder: Path) -> Path | None:
+    versions = [p for p in folder.iterdir() if p.is_dir() and _SEMVER.match(p.name)
+                and (p / MANIFEST_NAME).is_file()]
+    if not versions:
+        return None
+    return max(versions, key=lambda p: tuple(int(x) for x in p.name.split(".")))
+
+
+def open_dataset(path: str | Path, stage: str | None = None) -> Dataset:
+    """Open a dataset read-only.
+
+    ``path`` may be a version folder ``OUT/<dataset>/<version>`` (its final stage by default, or
+    ``stage``), a dataset folder ``OUT/<dataset>`` (its newest version), a stage folder, or one
+    shard file.
+    """
+    path = Path(path)
+    if path.is_file():
+        ids = shard_sequence_ids(path)
+        return Dataset([_Entry(i, path, {}) for i in ids], stage=path.parent.name, root=path.parent)
+    if not path.is_dir():
+        raise ShardError("dataset path not found", path=path,
+                         fix="pass OUT/<dataset>/<version> as written by `mhad_ext build`")
+    if not (path / MANIFEST_NAME).is_file():
+        latest = _latest_version(path)
+        if latest is not None:
+            path = latest
+    if (path / MANIFEST_NAME).is_file():
+        man = Manifest.load(path)
+        stage = stage or man.final_stage
+        rows = man.rows(stage) if stage else {}
+        ok = {sid: r for sid, r in rows.items() if r.get("status") == "ok"}
+        if not ok:
+            built = [s for s in man.data["stages"] if any(
+                r.get("status") == "ok" for r in man.rows(s).values())]
+            raise ShardError(f"stage {stage!r} has no built sequences here", path=path,
+                             fix=f"build it (`mhad_ext build --stage {stage}`) or open one of: "
+                             f"{', '.join(built) or 'none built yet'}")
+        entries = [_Entry(sid, man.resolve(r["shard"]), r.get("meta", {}))
+                   for sid, r in sorted(ok.items())]
+        return Dataset(entries, name=man.data.get("dataset", ""),
+                       version=man.data.get("dataset_version", ""), stage=stage, root=path)
+    shards = sorted(path.glob("*.h5"))
+    if stage is not None and (path / stage).is_dir():
+        shards = sorted((path / stage).glob("*.h5"))
+    if not shards:
+        raise ShardError("no manifest.json and no .h5 shards here", path=path,
+                         fix="pass OUT/<dataset>/<version> as written by `mhad_ext build`")
+    entries = [_Entry(i, p, {}) for p in shards for i in shard_sequence_ids(p)]
+    return Dataset(entries, stage=path.name, root=path)

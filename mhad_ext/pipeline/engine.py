@@ -1,0 +1,341 @@
+"""The build engine: plan which (stage, sequence) shards are out of date and why, run them on an
+executor, and index the results in the manifest.
+
+Resumability is per sequence. A shard is trusted only if its stored fingerprint equals the one
+expected now and it validates (sha256 against the manifest, or a full read when the manifest has
+no row for it, as after a kill between the shard's write and the manifest's). A failed sequence
+never stops the others: its downstream stages are skipped for it, the summary names it, and the
+next run retries only what is not up to date.
+"""
+from __future__ import annotations
+
+import fcntl
+import fnmatch
+import json
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..errors import ConfigError
+from ..shards.manifest import Manifest
+from ..shards.store import (array_stats, content_hash, file_sha256, read_fingerprint,
+                            read_sequence, validate_shard)
+from .config import PipelineConfig
+from .fingerprint import RawHashCache, fingerprint, provenance
+from .stage import RawInput, get_stage
+from .task import Task, TaskResult
+
+UP_TO_DATE = "up-to-date"
+STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
+MANIFEST_FLUSH_S = 2.0
+
+
+@dataclass
+class Item:
+    """The planned state of one (stage, sequence)."""
+
+    stage: str
+    seq_id: str
+    fingerprint: str
+    provenance: dict
+    state: str
+    reason: str
+    shard: Path
+    raw: RawInput | None = None
+
+    @property
+    def needs_run(self) -> bool:
+        return self.state != UP_TO_DATE
+
+
+@dataclass
+class StageSummary:
+    stage: str
+    done: int = 0
+    skipped: int = 0
+    failed: int = 0
+    blocked: int = 0
+    frames: int = 0
+    seconds: float = 0.0
+    failures: list = field(default_factory=list)   # (seq_id, file, reason)
+    notes: list = field(default_factory=list)      # the stage's own summary lines
+
+    def line(self) -> str:
+        fps = f", {self.frames / self.seconds:,.0f} frames/s" if self.seconds > 0 and self.done else ""
+        extra = f", blocked {self.blocked}" if self.blocked else ""
+        return (f"{self.stage:>10}: done {self.done}, skipped {self.skipped} (up to date), "
+                f"failed {self.failed}{extra}{fps}")
+
+
+def explain(old: dict, new: dict) -> str:
+    """Why a shard with provenance ``old`` is stale against the expected ``new``."""
+    stage = new["stage"]
+    reasons = []
+    if old.get("code_version") != new["code_version"]:
+        reasons.append(f"code version of {stage} changed ({old.get('code_version')} → "
+                       f"{new['code_version']})")
+    op, np_ = old.get("params", {}), new["params"]
+    for k in sorted(set(op) | set(np_)):
+        if op.get(k, "<unset>") != np_.get(k, "<unset>"):
+            reasons.append(f"parameter {stage}.{k} changed ({op.get(k, '<unset>')!r} → "
+                           f"{np_.get(k, '<unset>')!r})")
+    oi, ni = old.get("inputs", {}), new["inputs"]
+    for k in sorted(set(oi) | set(ni)):
+        if oi.get(k) != ni.get(k):
+            reasons.append("raw input changed" if k == "raw" else f"input changed ({k})")
+    if old.get("format_version") != new["format_version"]:
+        reasons.append(f"shard format changed ({old.get('format_version')} → "
+                       f"{new['format_version']})")
+    return "; ".join(reasons) or "fingerprint changed"
+
+
+class Build:
+    """Plans and runs one pipeline into ``OUT/<dataset>/<version>/``."""
+
+    def __init__(self, config: PipelineConfig, out_root: str | Path, raw_root: str | Path | None,
+                 *, target: str | None = None, only: str | None = None, force: bool = False):
+        self.config = config
+        self.out_root = Path(out_root)
+        self.raw_root = None if raw_root is None else Path(raw_root).resolve()
+        self.version_dir = self.out_root / config.dataset / config.version
+        self.stages = config.ancestors(target) if target else list(config.stages)
+        self.only = [g.strip() for g in only.split(",")] if only else None
+        self.force = force
+        self.manifest = Manifest.load_or_none(self.version_dir) or Manifest.new(
+            self.version_dir, dataset=config.dataset, dataset_version=config.version,
+            description=config.description, release_notes=config.release_notes)
+        self.raw_cache = RawHashCache(self.out_root / ".mhad_ext_cache" / "raw_sha256.json")
+        self.plan: dict[str, list[Item]] = {}
+
+    # --- planning -------------------------------------------------------------------------
+    def make_plan(self) -> dict[str, list[Item]]:
+        expected: dict[tuple[str, str], str] = {}
+        ids_of: dict[str, list[str]] = {}
+        plan: dict[str, list[Item]] = {}
+        for s in self.stages:
+            spec = get_stage(s)
+            params = self.config.params[s]
+            raws: dict[str, RawInput] = {}
+            if spec.is_source:
+                if self.raw_root is None:
+                    raise ConfigError(f"stage {s} reads raw data, but no raw input was given",
+                                      fix="pass --raw-root PATH (or set MHAD_ROOT)")
+                if not self.raw_root.is_dir():
+                    raise ConfigError("raw input folder not found", path=self.raw_root,
+                                      fix="pass the folder that holds your MHAD copy to --raw-root")
+                raws = spec.discover(self.raw_root, params)
+                ids = sorted(raws)
+            else:
+                common = set(ids_of[spec.inputs[0]])
+                for up in spec.inputs[1:]:
+                    common &= set(ids_of[up])
+                ids = sorted(common)
+            if self.only:
+                ids = [i for i in ids if any(fnmatch.fnmatchcase(i, g) for g in self.only)]
+            ids_of[s] = ids
+            items = []
+            for seq_id in ids:
+                if spec.is_source:
+                    raw = raws[seq_id]
+                    inputs = {"raw": self.raw_cache.raw_fingerprint(raw.root, raw.files)}
+                else:
+                    raw = None
+                    inputs = {up: expected[(up, seq_id)] for up in spec.inputs}
+                prov = provenance(s, spec.code_version, params, inputs, seq_id)
+                fp = fingerprint(prov)
+                expected[(s, seq_id)] = fp
+                state, reason = self._judge(s, seq_id, fp, prov)
+                items.append(Item(s, seq_id, fp, prov, state, reason,
+                                  self.version_dir / s / f"{seq_id}.h5", raw))
+            plan[s] = items
+        self.raw_cache.save()
+        self.plan = plan
+        return plan
+
+    def _judge(self, stage: str, seq_id: str, fp: str, prov: dict) -> tuple[str, str]:
+        shard = self.version_dir / stage / f"{seq_id}.h5"
+        row = self.manifest.row(stage, seq_id)
+        if self.force:
+            return "forced", "--force"
+        if not shard.is_file():
+            if row and row.get("status") == "failed" and row.get("fingerprint") == fp:
+                return "failed", "failed last time: " + row.get("error", "").splitlines()[0]
+            if row and row.get("status") == "ok":
+                return "missing", "shard file is missing"
+            return "missing", "not built yet"
+        stored = read_fingerprint(shard, seq_id)
+        if stored is None:
+            return "invalid", "shard failed validation: unreadable or lacks this sequence"
+        if stored != fp:
+            old = (row or {}).get("provenance")
+            if old is None or (row or {}).get("fingerprint") != stored:
+                try:
+                    old = read_sequence(shard, seq_id, fields=[]).attrs.get("_provenance", {})
+                except Exception:
+                    old = {}
+            return "stale", explain(old, prov)
+        if row and row.get("status") == "ok" and row.get("fingerprint") == fp:
+            problems = [] if file_sha256(shard) == row.get("sha256") else [
+                "sha256 differs from the manifest (the file changed after it was written)"]
+        else:
+            problems = validate_shard(shard)
+            if not problems:
+                self._adopt(stage, seq_id, shard, fp, prov)
+        if problems:
+            return "invalid", "shard failed validation: " + problems[0]
+        return UP_TO_DATE, ""
+
+    def _adopt(self, stage, seq_id, shard: Path, fp: str, prov: dict) -> None:
+        """Index a valid shard that the manifest lacks (written just before a kill)."""
+        seq = read_sequence(shard, seq_id)
+        meta = {k: seq.attrs[k] for k in ("subject", "action", "repetition", "kinect")
+                if k in seq.attrs}
+        self.manifest.set_row(stage, seq_id, self._row_ok(
+            TaskResult(stage, seq_id, True, fp, 0.0, n_frames=seq.n_frames,
+                       sha256=file_sha256(shard), size=shard.stat().st_size,
+                       content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
+                       metrics=seq.attrs.get("metrics", {}), meta=meta), prov))
+
+    def _row_ok(self, res: TaskResult, prov: dict) -> dict:
+        return {"status": "ok", "fingerprint": res.fingerprint, "provenance": prov,
+                "shard": f"{res.stage}/{res.seq_id}.h5", "size": res.size, "sha256": res.sha256,
+                "content_hash": res.content_hash, "n_frames": res.n_frames, "meta": res.meta,
+                "stats": res.stats, "metrics": res.metrics}
+
+    # --- running --------------------------------------------------------------------------
+    def run(self, submit_all, *, progress: bool = True, executor_name: str = "serial",
+            log=print) -> list[StageSummary]:
+        """Run every out-of-date item; returns one summary per stage."""
+        with build_lock(self.version_dir):
+            return self._run(submit_all, progress, executor_name)
+
+    def _run(self, submit_all, progress, executor_name) -> list[StageSummary]:
+        if not self.plan:
+            self.make_plan()
+        self._remove_temporaries()
+        self._write_manifest_header()
+        ok: set[tuple[str, str]] = set()
+        summaries = []
+        for s in self.stages:
+            spec = get_stage(s)
+            summ = StageSummary(s)
+            items = {i.seq_id: i for i in self.plan[s]}
+            tasks = []
+            for item in items.values():
+                upstream_ok = all((up, item.seq_id) in ok for up in spec.inputs)
+                if not upstream_ok:
+                    summ.blocked += 1
+                    continue
+                if not item.needs_run:
+                    summ.skipped += 1
+                    ok.add((s, item.seq_id))
+                    continue
+                tasks.append(self._task(item))
+            t0 = time.perf_counter()
+            last_flush = t0
+            bar = tqdm(total=len(tasks), desc=f"{s}", unit="seq", disable=not progress or not tasks,
+                       leave=False)
+            for res in submit_all(tasks):
+                item = items[res.seq_id]
+                if res.ok:
+                    ok.add((s, res.seq_id))
+                    summ.done += 1
+                    summ.frames += res.n_frames
+                    self.manifest.set_row(s, res.seq_id, self._row_ok(res, item.provenance))
+                else:
+                    summ.failed += 1
+                    summ.failures.append((res.seq_id, res.error_path, res.error))
+                    self.manifest.set_row(s, res.seq_id, {
+                        "status": "failed", "fingerprint": res.fingerprint,
+                        "provenance": item.provenance, "shard": None, "error": res.error,
+                        "error_path": res.error_path})
+                bar.update(1)
+                if time.perf_counter() - last_flush > MANIFEST_FLUSH_S:
+                    self.manifest.save()
+                    last_flush = time.perf_counter()
+            bar.close()
+            summ.seconds = time.perf_counter() - t0
+            self.manifest.save()
+            if spec.summarize:
+                metrics = {sid: r.get("metrics", {}) for sid, r in self.manifest.rows(s).items()
+                           if r.get("status") == "ok" and sid in items}
+                summ.notes = spec.summarize(metrics)
+            summaries.append(summ)
+        self._append_log(summaries, executor_name)
+        return summaries
+
+    def _remove_temporaries(self) -> None:
+        """Delete half-written files of a killed earlier run (the build lock excludes a live one)."""
+        for s in self.stages:
+            for tmp in (self.version_dir / s).glob(".*.h5.tmp-*"):
+                tmp.unlink(missing_ok=True)
+
+    def _task(self, item: Item) -> Task:
+        spec = get_stage(item.stage)
+        return Task(stage=item.stage, seq_id=item.seq_id, params=self.config.params[item.stage],
+                    provenance=item.provenance, fingerprint=item.fingerprint,
+                    input_paths={up: str(self.version_dir / up / f"{item.seq_id}.h5")
+                                 for up in spec.inputs},
+                    raw=item.raw, out_path=str(item.shard), dataset=self.config.dataset,
+                    dataset_version=self.config.version, plugins=tuple(self.config.plugins))
+
+    def _write_manifest_header(self) -> None:
+        d = self.manifest.data
+        d["description"] = self.config.description
+        d["release_notes"] = self.config.release_notes
+        d["pipeline"] = {"file": self.config.path.name if self.config.path else None,
+                         "stages": list(self.config.stages),
+                         "final_stage": self.config.final_stage,
+                         "plugins": list(self.config.plugins)}
+        for s in self.stages:
+            spec = get_stage(s)
+            info = self.manifest.stage(s)
+            info.update({"code_version": spec.code_version, "params": self.config.params[s],
+                         "inputs": list(spec.inputs) or ["raw"], "description": spec.description})
+
+    def _append_log(self, summaries: list[StageSummary], executor_name: str) -> None:
+        entry = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "raw_root": str(self.raw_root),
+                 "executor": executor_name, "only": self.only, "force": self.force,
+                 "stages": {s.stage: {"done": s.done, "skipped": s.skipped, "failed": s.failed,
+                                      "blocked": s.blocked, "frames": s.frames,
+                                      "seconds": round(s.seconds, 3)} for s in summaries}}
+        self.version_dir.mkdir(parents=True, exist_ok=True)
+        with open(self.version_dir / "build_log.jsonl", "a") as f:
+            f.write(json.dumps(entry) + "\n")
+
+
+@contextmanager
+def build_lock(version_dir: Path):
+    """Exclusive lock on a dataset version folder for the length of one build.
+
+    The kernel releases it when the process dies, even by SIGKILL, so a killed build never
+    leaves a stale lock behind.
+    """
+    version_dir.mkdir(parents=True, exist_ok=True)
+    with open(version_dir / ".build.lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError("another mhad_ext build is writing this dataset version",
+                              path=version_dir, fix="wait for it to finish, or build into "
+                              "another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def last_raw_root(version_dir: Path) -> str | None:
+    """The raw folder of the most recent build of this version (for ``status``)."""
+    log = version_dir / "build_log.jsonl"
+    if not log.is_file():
+        return None
+    lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
+    try:
+        root = json.loads(lines[-1]).get("raw_root") if lines else None
+    except ValueError:
+        return None
+    return None if root in (None, "None") else root

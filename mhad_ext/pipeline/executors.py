@@ -1,0 +1,58 @@
+"""Executors: run tasks serially, in local processes, or on Dask (a LocalCluster for
+``--workers N``, or an existing scheduler at ``tcp://HOST:PORT``).
+
+Each yields results as tasks finish. Tasks are independent and deterministic, so every executor
+writes identical arrays. With a remote scheduler the output and raw folders must be on a file
+system that the workers share, at the same paths.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from typing import Iterable, Iterator
+
+from ..errors import ConfigError
+from .task import Task, TaskResult, run_task
+
+EXECUTORS = ("serial", "processes", "dask")
+
+
+@contextmanager
+def executor(kind: str = "serial", workers: int = 1, scheduler: str | None = None):
+    """A function ``submit_all(tasks) -> iterator of TaskResult`` for the chosen executor."""
+    if kind not in EXECUTORS:
+        raise ConfigError(f"unknown executor {kind!r}; choose {', '.join(EXECUTORS)}")
+    if kind == "serial":
+        yield lambda tasks: (run_task(t) for t in tasks)
+    elif kind == "processes":
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
+            def submit_all(tasks: Iterable[Task]) -> Iterator[TaskResult]:
+                futures = [pool.submit(run_task, t) for t in tasks]
+                for fut in as_completed(futures):
+                    yield fut.result()
+            yield submit_all
+    else:
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_completed
+
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+        try:
+            def submit_all(tasks: Iterable[Task]) -> Iterator[TaskResult]:
+                futures = [client.submit(run_task, t, pure=False) for t in tasks]
+                for fut in dask_completed(futures):
+                    yield fut.result()
+            yield submit_all
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()

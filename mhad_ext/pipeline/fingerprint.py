@@ -1,0 +1,75 @@
+"""Fingerprints: what a shard's content depends on, hashed.
+
+fingerprint = sha256(stage code version, the stage's canonical parameters, the input
+fingerprints, the shard format version, the sequence id). Worker counts, paths, scheduler
+addresses and mtimes never enter it, so moving the output folder or changing ``--workers``
+leaves every shard up to date.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from ..shards.schema import FORMAT_VERSION
+from ..shards.store import file_sha256, write_text_atomic
+
+
+def canonical_json(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def provenance(stage: str, code_version: str, params: dict, inputs: dict[str, str],
+               seq_id: str) -> dict:
+    """The hashed description of one (stage, sequence) output."""
+    return {"stage": stage, "code_version": code_version, "params": params, "inputs": inputs,
+            "format_version": FORMAT_VERSION, "sequence": seq_id}
+
+
+def fingerprint(prov: dict) -> str:
+    return hashlib.sha256(canonical_json(prov).encode()).hexdigest()
+
+
+class RawHashCache:
+    """sha256 of raw files, cached by (absolute path, size, mtime_ns).
+
+    The cache only saves time: a file whose size or mtime changed is hashed again, and the
+    fingerprint itself contains content hashes and relative paths only.
+    """
+
+    def __init__(self, cache_file: Path | None):
+        self.cache_file = cache_file
+        self.entries: dict[str, list] = {}
+        self.dirty = False
+        if cache_file and cache_file.is_file():
+            try:
+                self.entries = json.loads(cache_file.read_text())
+            except ValueError:
+                self.entries = {}
+
+    def sha256(self, path: Path) -> str:
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return "missing"
+        key = str(Path(path).resolve())
+        hit = self.entries.get(key)
+        if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+            return hit[2]
+        digest = file_sha256(path)
+        self.entries[key] = [st.st_size, st.st_mtime_ns, digest]
+        self.dirty = True
+        return digest
+
+    def raw_fingerprint(self, root: str, files: tuple[str, ...]) -> str:
+        h = hashlib.sha256()
+        for rel in sorted(files):
+            h.update(f"{rel}\0{self.sha256(Path(root) / rel)}\n".encode())
+        return h.hexdigest()
+
+    def save(self) -> None:
+        if self.cache_file and self.dirty:
+            self.cache_file.parent.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(self.cache_file, json.dumps(self.entries))
+            self.dirty = False

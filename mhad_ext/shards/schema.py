@@ -1,0 +1,103 @@
+"""The one HDF5 shard schema of mhad_ext (format_version 1).
+
+A shard is an HDF5 file holding one or more sequences, one group per sequence.
+
+Root attributes
+    ``format_version`` (int), ``dataset`` (str), ``dataset_version`` (semver str),
+    ``stage`` (str), ``mhad_ext_version`` (str).
+
+Group ``/<sequence id>`` attributes
+    ``fingerprint`` (hex sha256 of code version, parameters, inputs, format version and id),
+    ``params`` (JSON of the stage's canonical parameters), ``provenance`` (JSON: code version and
+    input fingerprints), ``joint_names`` (str array), ``parents`` (int array, -1 = root),
+    ``fps`` (Hz), ``axes`` (text naming the frame and axis convention), ``units`` ("mm"),
+    ``source`` (where the data came from), ``primary`` and ``reference`` (names of the main and
+    the ground-truth position fields; reference "" if none), ``position_fields`` (JSON list),
+    ``attrs`` (JSON of further metadata).
+
+Group datasets
+    ``time_s``: (T,) float64, seconds, non-decreasing.
+    each position field (e.g. ``positions``, ``reference``): (T, J, 3) float32 in mm, with
+    dataset attributes ``units="mm"`` and ``mask=<mask name>``.
+    each mask (``mask`` for the primary field, ``<field>_mask`` for the others): (T, J) bool.
+    A sample is missing exactly when its mask is False, and then all three coordinates are NaN.
+    any other array: dataset attribute ``units`` says its unit ("1" if dimensionless).
+
+Storage: every dataset is chunked along time (first axis), gzip level 4 + shuffle + fletcher32,
+with HDF5 timestamps off so that the same arrays give the same bytes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+ROOT_ATTRS = ("format_version", "dataset", "dataset_version", "stage", "mhad_ext_version")
+GROUP_ATTRS = ("fingerprint", "params", "provenance", "joint_names", "parents", "fps", "axes",
+               "units", "source", "primary", "reference", "position_fields", "attrs")
+CHUNK_FRAMES = 256
+GZIP_LEVEL = 4
+
+
+def check_arrays(seq) -> list[str]:
+    """Problems (empty if none) with a Sequence's arrays against the schema.
+
+    Used by the writer (so nothing invalid is ever written) and by ``validate``.
+    """
+    problems: list[str] = []
+    arrays = seq.arrays
+    if "time_s" not in arrays:
+        return ["missing dataset time_s"]
+    t = arrays["time_s"]
+    if t.ndim != 1 or t.dtype != np.float64:
+        problems.append(f"time_s must be (T,) float64, got {t.shape} {t.dtype}")
+        return problems
+    n = t.shape[0]
+    if n == 0:
+        problems.append("sequence has no frames")
+    if not np.all(np.isfinite(t)):
+        problems.append("time_s has non-finite values")
+    elif n > 1 and np.any(np.diff(t) < 0):
+        problems.append("time_s decreases")
+    j = len(seq.joint_names)
+    if len(seq.parents) != j:
+        problems.append(f"{j} joint names but {len(seq.parents)} parents")
+    if seq.primary not in seq.position_fields:
+        problems.append(f"primary field {seq.primary!r} is not a position field")
+    if seq.reference is not None and seq.reference not in seq.position_fields:
+        problems.append(f"reference field {seq.reference!r} is not a position field")
+    mask_names = set()
+    for name in seq.position_fields:
+        from ..sequence import mask_name
+
+        mname = mask_name(name, seq.primary)
+        mask_names.add(mname)
+        if name not in arrays or mname not in arrays:
+            problems.append(f"position field {name} needs datasets {name} and {mname}")
+            continue
+        x, m = arrays[name], arrays[mname]
+        if x.dtype != np.float32 or x.shape != (n, j, 3):
+            problems.append(f"{name} must be ({n}, {j}, 3) float32 mm, got {x.shape} {x.dtype}")
+            continue
+        if m.dtype != np.bool_ or m.shape != (n, j):
+            problems.append(f"{mname} must be ({n}, {j}) bool, got {m.shape} {m.dtype}")
+            continue
+        nan = np.isnan(x)
+        if np.any(np.isinf(x)):
+            problems.append(f"{name} has infinite values")
+        if np.any(nan.any(-1) != nan.all(-1)):
+            problems.append(f"{name} has samples with some but not all coordinates NaN")
+        if np.any(nan.any(-1) == m):
+            bad = int(np.count_nonzero(nan.any(-1) == m))
+            problems.append(f"{name}: {bad} samples where NaN and {mname} disagree "
+                            "(missing must be NaN + False, valid must be finite + True)")
+    for name, a in arrays.items():
+        if name == "time_s" or name in seq.position_fields or name in mask_names:
+            continue
+        if name not in seq.array_units:
+            problems.append(f"array {name} has no unit (set Sequence.array_units[{name!r}])")
+        if a.ndim == 0 or a.size == 0:
+            problems.append(f"array {name} must have at least one element and one axis")
+        if a.dtype.kind not in "biuf":
+            problems.append(f"array {name} has unsupported dtype {a.dtype}")
+    return problems

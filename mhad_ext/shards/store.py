@@ -1,0 +1,333 @@
+"""Write, read and validate HDF5 shards (schema in :mod:`mhad_ext.shards.schema`).
+
+Writes are atomic: a temporary file in the target folder is written, closed and fsynced, then
+moved into place with ``os.replace``, so a reader or a killed build never sees half a shard.
+Reading never unpickles: attributes are plain HDF5 strings, numbers and JSON.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .. import __version__
+from ..errors import FormatVersionError, ShardError
+from ..sequence import Sequence, check_sequence_id, mask_name
+from .schema import CHUNK_FRAMES, FORMAT_VERSION, GROUP_ATTRS, GZIP_LEVEL, ROOT_ATTRS, check_arrays
+
+_STR = h5py.string_dtype()
+
+
+# --- hashing ---------------------------------------------------------------------------------
+def content_hash(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 of the arrays' names, dtypes, shapes and values, independent of HDF5 layout.
+
+    NaNs are canonicalised so that any NaN bit pattern hashes the same.
+    """
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        if a.dtype.kind == "f":
+            a = np.where(np.isnan(a), np.array(np.nan, a.dtype), a)
+        a = a.astype(a.dtype.newbyteorder("<"), copy=False)
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def array_stats(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Per float array: NaN count, mean and mean absolute value (for cross-machine comparison)."""
+    out = {}
+    for name in sorted(arrays):
+        a = arrays[name]
+        if a.dtype.kind != "f":
+            out[name] = {"sum": float(np.count_nonzero(a))}
+            continue
+        a64 = a.astype(np.float64)
+        finite = np.isfinite(a64)
+        n = int(np.count_nonzero(finite))
+        out[name] = {
+            "nan": int(a.size - n),
+            "mean": float(a64[finite].mean()) if n else 0.0,
+            "mean_abs": float(np.abs(a64[finite]).mean()) if n else 0.0,
+        }
+    return out
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# --- atomic writes ---------------------------------------------------------------------------
+def fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary path beside ``path``; on success fsync it and move it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+        fsync_dir(path.parent)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+
+
+# --- writing ---------------------------------------------------------------------------------
+def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
+    return (max(1, min(shape[0], CHUNK_FRAMES)),) + tuple(max(1, s) for s in shape[1:])
+
+
+def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
+                dataset_version: str, stage: str) -> None:
+    """Write ``sequences`` to the shard ``path`` atomically; refuses arrays that break the schema."""
+    for seq in sequences:
+        problems = check_arrays(seq)
+        if problems:
+            raise ShardError(f"sequence {seq.id} breaks the shard schema: " + "; ".join(problems),
+                             path=path, fix="this is a bug in the stage that produced it; "
+                             "please report it with the sequence id")
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["dataset"] = dataset
+            f.attrs["dataset_version"] = dataset_version
+            f.attrs["stage"] = stage
+            f.attrs["mhad_ext_version"] = __version__
+            for seq in sequences:
+                _write_group(f, seq)
+
+
+def _write_group(f: h5py.File, seq: Sequence) -> None:
+    g = f.create_group(seq.id)
+    g.attrs["fingerprint"] = seq.fingerprint
+    g.attrs["params"] = json.dumps(seq.params, sort_keys=True)
+    g.attrs["provenance"] = json.dumps(seq.attrs.get("_provenance", {}), sort_keys=True)
+    g.attrs.create("joint_names", list(seq.joint_names), dtype=_STR)
+    g.attrs["parents"] = np.asarray(seq.parents, dtype=np.int32)
+    g.attrs["fps"] = float(seq.fps)
+    g.attrs["axes"] = seq.axes
+    g.attrs["units"] = seq.units
+    g.attrs["source"] = seq.source
+    g.attrs["primary"] = seq.primary
+    g.attrs["reference"] = seq.reference or ""
+    g.attrs["position_fields"] = json.dumps(list(seq.position_fields))
+    g.attrs["attrs"] = json.dumps({k: v for k, v in seq.attrs.items() if k != "_provenance"},
+                                  sort_keys=True)
+    masks = {mask_name(n, seq.primary): n for n in seq.position_fields}
+    for name in sorted(seq.arrays):
+        a = np.asarray(seq.arrays[name])
+        d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), compression="gzip",
+                             compression_opts=GZIP_LEVEL, shuffle=True, fletcher32=True,
+                             track_times=False)
+        if name in seq.position_fields:
+            d.attrs["units"] = "mm"
+            d.attrs["mask"] = mask_name(name, seq.primary)
+        elif name in masks:
+            d.attrs["units"] = "bool"
+            d.attrs["mask_of"] = masks[name]
+        elif name == "time_s":
+            d.attrs["units"] = "s"
+        else:
+            d.attrs["units"] = seq.array_units[name]
+
+
+# --- reading ---------------------------------------------------------------------------------
+def open_shard(path: str | Path) -> h5py.File:
+    """Open a shard read-only and check its format version; the caller closes it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ShardError("shard not found", path=path,
+                         fix="rebuild it with `mhad_ext build` or check the path")
+    try:
+        f = h5py.File(path, "r", locking=False)
+    except OSError as e:
+        raise ShardError(f"not a readable HDF5 file ({e})", path=path,
+                         fix="the file is corrupt or truncated; delete it and rebuild "
+                         "with `mhad_ext build` (it will be recomputed)") from None
+    try:
+        check_header(f, path)
+    except Exception:
+        f.close()
+        raise
+    return f
+
+
+def check_header(f: h5py.File, path) -> dict:
+    missing = [a for a in ROOT_ATTRS if a not in f.attrs]
+    if missing:
+        raise ShardError(f"not an mhad_ext shard: root attributes {missing} missing", path=path,
+                         fix="open files written by mhad_ext (or import foreign data with "
+                         "`mhad_ext import-published`)")
+    version = int(f.attrs["format_version"])
+    if version != FORMAT_VERSION:
+        newer = version > FORMAT_VERSION
+        raise FormatVersionError(
+            f"shard has format_version {version}, this mhad_ext {__version__} reads format_version "
+            f"{FORMAT_VERSION}", path=path,
+            fix=("upgrade mhad_ext (pip install -U mhad-ext)" if newer else
+                 "rebuild the dataset with this mhad_ext (`mhad_ext build --force`)"))
+    return {a: _attr(f.attrs[a]) for a in ROOT_ATTRS}
+
+
+def _attr(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _json_attr(g, name, path, kind):
+    try:
+        value = json.loads(_attr(g.attrs[name]))
+    except (KeyError, ValueError, TypeError) as e:
+        raise ShardError(f"group {g.name}: attribute {name} is missing or not valid JSON ({e})",
+                         path=path, fix="the shard is corrupt; rebuild it") from None
+    if not isinstance(value, kind):
+        raise ShardError(f"group {g.name}: attribute {name} must be a JSON {kind.__name__}",
+                         path=path, fix="the shard is corrupt; rebuild it")
+    return value
+
+
+def shard_sequence_ids(path: str | Path) -> list[str]:
+    with open_shard(path) as f:
+        return list(f.keys())
+
+
+def read_fingerprint(path: str | Path, seq_id: str) -> str | None:
+    """The stored fingerprint of ``seq_id`` in the shard, or None if unreadable or absent."""
+    try:
+        with open_shard(path) as f:
+            return _attr(f[seq_id].attrs["fingerprint"]) if seq_id in f else None
+    except (ShardError, OSError, KeyError):
+        return None
+
+
+def read_sequence(path: str | Path, seq_id: str | None = None,
+                  fields: list[str] | None = None) -> Sequence:
+    """Read one sequence (the only one if ``seq_id`` is None); ``fields`` limits the arrays read."""
+    path = Path(path)
+    with open_shard(path) as f:
+        ids = list(f.keys())
+        if seq_id is None:
+            if len(ids) != 1:
+                raise ShardError(f"shard holds {len(ids)} sequences; name one", path=path,
+                                 fix=f"pass one of: {', '.join(ids[:10])}")
+            seq_id = ids[0]
+        if seq_id not in f:
+            raise ShardError(f"no sequence {seq_id!r} in this shard", path=path,
+                             fix=f"choose one of: {', '.join(ids[:10])}")
+        return _read_group(f[seq_id], path, fields)
+
+
+def _read_group(g: h5py.Group, path: Path, fields) -> Sequence:
+    missing = [a for a in GROUP_ATTRS if a not in g.attrs]
+    if missing:
+        raise ShardError(f"group {g.name} lacks attributes {missing}", path=path,
+                         fix="the shard is corrupt or from another tool; rebuild it")
+    seq_id = check_sequence_id(g.name.strip("/"))
+    position_fields = tuple(_json_attr(g, "position_fields", path, list))
+    primary = _attr(g.attrs["primary"])
+    names = list(g.keys())
+    if fields is not None:
+        wanted = set(fields) | {"time_s"}
+        for fname in list(wanted):
+            if fname in position_fields:
+                wanted.add(mask_name(fname, primary))
+        unknown = wanted - set(names)
+        if unknown:
+            raise ShardError(f"sequence {seq_id} has no fields {sorted(unknown)}", path=path,
+                             fix=f"available fields: {', '.join(names)}")
+        names = [n for n in names if n in wanted]
+    try:
+        arrays = {n: g[n][()] for n in names}
+    except OSError as e:
+        raise ShardError(f"sequence {seq_id}: a chunk failed to read or its checksum failed ({e})",
+                         path=path, fix="the shard is corrupt; rebuild it with `mhad_ext build`"
+                         ) from None
+    array_units = {n: _attr(g[n].attrs.get("units", "1")) for n in names
+                   if n != "time_s" and "mask_of" not in g[n].attrs
+                   and n not in position_fields}
+    attrs = _json_attr(g, "attrs", path, dict)
+    attrs["_provenance"] = _json_attr(g, "provenance", path, dict)
+    reference = _attr(g.attrs["reference"]) or None
+    kept_fields = tuple(n for n in position_fields if n in arrays)
+    return Sequence(
+        id=seq_id, arrays=arrays,
+        joint_names=tuple(_attr(x) for x in g.attrs["joint_names"]),
+        parents=tuple(int(p) for p in g.attrs["parents"]),
+        fps=float(g.attrs["fps"]), source=_attr(g.attrs["source"]),
+        axes=_attr(g.attrs["axes"]), units=_attr(g.attrs["units"]),
+        primary=primary, reference=reference if reference in arrays else None,
+        position_fields=kept_fields or (primary,), array_units=array_units,
+        params=_json_attr(g, "params", path, dict),
+        fingerprint=_attr(g.attrs["fingerprint"]), attrs=attrs)
+
+
+# --- validation ------------------------------------------------------------------------------
+def validate_shard(path: str | Path, expected_sha256: str | None = None) -> list[str]:
+    """Problems with a shard: sha256 against the manifest, schema, and a full read of every chunk.
+
+    Returns an empty list for a good shard. Every chunk is read, so fletcher32 checksums catch
+    flipped bytes in the data; the sha256 catches them anywhere else.
+    """
+    path = Path(path)
+    problems: list[str] = []
+    if not path.is_file():
+        return ["file is missing"]
+    if expected_sha256 is not None:
+        actual = file_sha256(path)
+        if actual != expected_sha256:
+            problems.append(f"sha256 {actual[:12]}… differs from the manifest's "
+                            f"{expected_sha256[:12]}…")
+    try:
+        with open_shard(path) as f:
+            if len(f.keys()) == 0:
+                problems.append("shard holds no sequence")
+            for seq_id in f.keys():
+                g = f[seq_id]
+                for name in g.keys():
+                    d = g[name]
+                    if not d.chunks or d.fletcher32 is not True:
+                        problems.append(f"{seq_id}/{name}: not chunked with fletcher32")
+                seq = _read_group(g, path, None)
+                problems += [f"{seq_id}: {p}" for p in check_arrays(seq)]
+    except ShardError as e:
+        problems.append(e.reason)
+    except Exception as e:  # h5py raises assorted errors on corrupt metadata
+        problems.append(f"unreadable ({type(e).__name__}: {e})")
+    return problems

@@ -1,0 +1,56 @@
+"""Small stages used by the engine tests: a source reading whitespace text files, and two
+array stages downstream of it. Registered as a pipeline plugin, like a user's own stages."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mhad_ext.errors import InputError
+from mhad_ext.pipeline.stage import RawInput, StageSpec, register_stage
+from mhad_ext.sequence import Sequence
+
+JOINTS = ("root", "a", "b")
+PARENTS = (-1, 0, 1)
+
+
+def discover(raw_root: Path, params: dict) -> dict[str, RawInput]:
+    return {p.stem: RawInput(str(raw_root), (p.name,)) for p in sorted(raw_root.glob("*.txt"))}
+
+
+def read_toy(ctx):
+    path = ctx.raw.path(ctx.raw.files[0])
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            rows.append([float(v) for v in line.split()])
+        except ValueError:
+            raise InputError(f"non-numeric value in {line!r}", path=path, line=n,
+                             fix="write 9 numbers per line (nan for missing)") from None
+    time.sleep(ctx.params["delay_s"])
+    x = np.asarray(rows, dtype=np.float32).reshape(len(rows), 3, 3)
+    mask = ~np.isnan(x).any(-1)
+    return Sequence(ctx.seq_id, {"time_s": np.arange(len(rows)) / 30.0, "positions": x,
+                                 "mask": mask}, JOINTS, PARENTS, 30.0, source=f"toy {path.name}",
+                    attrs={"metrics": {"n_valid": int(mask.sum())}})
+
+
+def scale(ctx):
+    seq = ctx.inputs["toy_source"]
+    seq.arrays["positions"] = (seq.positions * ctx.params["factor"]).astype(np.float32)
+    return seq
+
+
+def shift(ctx):
+    seq = ctx.inputs["toy_scale"]
+    seq.arrays["positions"] = (seq.positions + ctx.params["offset_mm"]).astype(np.float32)
+    seq.arrays["offset_mm"] = np.full(3, ctx.params["offset_mm"])
+    seq.array_units["offset_mm"] = "mm"
+    return seq
+
+
+register_stage(StageSpec("toy_source", "1", {"delay_s": 0.0}, read_toy, discover=discover,
+                         summarize=lambda m: [f"valid samples: {sum(v['n_valid'] for v in m.values())}"]))
+register_stage(StageSpec("toy_scale", "1", {"factor": 2.0}, scale, inputs=("toy_source",)))
+register_stage(StageSpec("toy_shift", "1", {"offset_mm": 1.5}, shift, inputs=("toy_scale",)))

@@ -1,0 +1,216 @@
+"""The pipeline engine: resumability, staleness, validation, failures, executors."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mhad_ext.cli import main
+from mhad_ext.dataset import open_dataset
+from mhad_ext.pipeline.config import load_pipeline
+from mhad_ext.pipeline.engine import Build
+from mhad_ext.pipeline.executors import executor
+from mhad_ext.shards.manifest import Manifest
+
+TOML = """
+[dataset]
+name = "toy"
+version = "1.2.3"
+description = "engine test dataset"
+[dataset.release_notes]
+"1.2.3" = "test release"
+
+[pipeline]
+stages = ["toy_source", "toy_scale", "toy_shift"]
+plugins = ["toy_stages"]
+
+[stages.toy_source]
+delay_s = {delay}
+"""
+
+
+def make_inputs(raw: Path, n: int, frames: int = 20, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    raw.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        x = rng.normal(0, 100, (frames, 9))
+        x[3, 3:6] = np.nan          # one missing joint sample
+        np.savetxt(raw / f"seq{i:02d}.txt", x, fmt="%.5f")
+
+
+@pytest.fixture
+def toy(tmp_path):
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    make_inputs(raw, 6)
+    pipe = tmp_path / "toy.toml"
+    pipe.write_text(TOML.format(delay=0.0))
+    return pipe, raw, out
+
+
+def build(pipe, raw, out, overrides=(), kind="serial", workers=1, **kw):
+    b = Build(load_pipeline(pipe, list(overrides)), out, raw, **kw)
+    b.make_plan()
+    with executor(kind, workers) as submit:
+        return b, {s.stage: s for s in b.run(submit, progress=False)}
+
+
+def arrays_of(out: Path, stage="toy_shift"):
+    ds = open_dataset(out / "toy" / "1.2.3", stage=stage)
+    return {s.id: {k: v.copy() for k, v in s.arrays.items()} for s in ds}
+
+
+def assert_same_arrays(a, b):
+    assert a.keys() == b.keys()
+    for sid in a:
+        assert a[sid].keys() == b[sid].keys()
+        for k in a[sid]:
+            np.testing.assert_array_equal(a[sid][k], b[sid][k])
+
+
+def test_build_then_nothing_to_do(toy):
+    pipe, raw, out = toy
+    _, s1 = build(pipe, raw, out)
+    assert [s1[s].done for s in s1] == [6, 6, 6]
+    _, s2 = build(pipe, raw, out)
+    assert [(s2[s].done, s2[s].skipped) for s in s2] == [(0, 6)] * 3
+    seq = open_dataset(out / "toy" / "1.2.3")["seq00"]
+    src = np.loadtxt(raw / "seq00.txt").reshape(-1, 3, 3)
+    np.testing.assert_allclose(seq.positions, src.astype(np.float32) * 2 + 1.5, rtol=1e-6)
+    assert not seq.mask[3, 1] and np.isnan(seq.positions[3, 1]).all()
+    assert s1["toy_source"].notes == [f"valid samples: {6 * (20 * 3 - 1)}"]
+
+
+def test_parameter_change_makes_exactly_downstream_stale(toy, tmp_path):
+    pipe, raw, out = toy
+    build(pipe, raw, out)
+    b = Build(load_pipeline(pipe, ["toy_scale.factor=3"]), out, raw)
+    plan = b.make_plan()
+    states = {s: {i.state for i in items} for s, items in plan.items()}
+    assert states == {"toy_source": {"up-to-date"}, "toy_scale": {"stale"},
+                      "toy_shift": {"stale"}}
+    reasons = {s: {i.reason for i in items} for s, items in plan.items()}
+    assert reasons["toy_scale"] == {"parameter toy_scale.factor changed (2.0 → 3.0)"}
+    assert reasons["toy_shift"] == {"input changed (toy_scale)"}
+    # workers and a moved output folder leave everything up to date
+    moved = tmp_path / "moved"
+    shutil.move(str(out), moved)
+    for kind, workers in (("serial", 1), ("processes", 2)):
+        _, summ = build(pipe, raw, moved, kind=kind, workers=workers)
+        assert all(s.done == 0 and s.skipped == 6 for s in summ.values())
+
+
+def test_status_verbose_gives_reasons(toy, capsys):
+    pipe, raw, out = toy
+    build(pipe, raw, out)
+    (out / "toy" / "1.2.3" / "toy_shift" / "seq01.h5").unlink()
+    rc = main(["status", "--pipeline", str(pipe), "--out", str(out), "-v",
+               "--set", "toy_shift.offset_mm=2"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "toy_source: 6 sequences: 6 up-to-date" in text
+    assert "toy_shift: 6 sequences: 1 missing, 5 stale" in text
+    assert "status seq00: parameter toy_shift.offset_mm changed (1.5 → 2.0)" in text
+    assert "status seq01: shard file is missing" in text
+
+
+def test_flipped_byte_is_named_by_validate_and_rebuilt(toy, capsys):
+    pipe, raw, out = toy
+    build(pipe, raw, out)
+    shard = out / "toy" / "1.2.3" / "toy_scale" / "seq02.h5"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    assert main(["validate", str(out / "toy" / "1.2.3")]) == 1
+    text = capsys.readouterr().out
+    assert f"BAD {shard}" in text and "17 of 18 shard(s) valid" in text
+    b, summ = build(pipe, raw, out)
+    assert summ["toy_scale"].done == 1 and summ["toy_scale"].skipped == 5
+    assert main(["validate", str(out)]) == 0
+
+
+def test_corrupt_input_fails_alone_and_rerun_touches_only_it(toy, capsys):
+    pipe, raw, out = toy
+    good = (raw / "seq03.txt").read_text()
+    lines = good.splitlines()
+    lines[4] = "1 2 three 4 5 6 7 8 9"
+    (raw / "seq03.txt").write_text("\n".join(lines) + "\n")
+    rc = main(["build", "--pipeline", str(pipe), "--raw-root", str(raw), "--out", str(out),
+               "--no-progress"])
+    text = capsys.readouterr().out
+    assert rc == 1
+    assert "toy_source: done 5, skipped 0 (up to date), failed 1" in text
+    assert "toy_scale: done 5, skipped 0 (up to date), failed 0, blocked 1" in text
+    assert f"toy_source seq03: {raw / 'seq03.txt'}, line 5: non-numeric value" in text
+    man = Manifest.load(out / "toy" / "1.2.3")
+    assert man.row("toy_source", "seq03")["status"] == "failed"
+    assert len(open_dataset(out / "toy" / "1.2.3")) == 5
+    (raw / "seq03.txt").write_text(good)
+    rc = main(["build", "--pipeline", str(pipe), "--raw-root", str(raw), "--out", str(out),
+               "--no-progress"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    for stage in ("toy_source", "toy_scale", "toy_shift"):
+        assert f"{stage}: done 1, skipped 5 (up to date), failed 0" in text
+
+
+def test_executors_write_identical_arrays(toy, tmp_path):
+    pipe, raw, _ = toy
+    results = {}
+    for kind, workers in (("serial", 1), ("processes", 2), ("dask", 2)):
+        out = tmp_path / f"out_{kind}"
+        build(pipe, raw, out, kind=kind, workers=workers)
+        results[kind] = arrays_of(out)
+        man = Manifest.load(out / "toy" / "1.2.3")
+        results[kind + "_hash"] = {s: r["content_hash"] for s, r in man.rows("toy_shift").items()}
+    assert_same_arrays(results["serial"], results["processes"])
+    assert_same_arrays(results["serial"], results["dask"])
+    assert results["serial_hash"] == results["processes_hash"] == results["dask_hash"]
+
+
+def test_sigkill_mid_build_resumes_only_unfinished(tmp_path):
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    make_inputs(raw, 8)
+    pipe = tmp_path / "slow.toml"
+    pipe.write_text(TOML.format(delay=0.4))
+    cmd = [sys.executable, "-m", "mhad_ext", "build", "--pipeline", str(pipe), "--raw-root",
+           str(raw), "--out", str(out), "--stage", "toy_source", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    stage_dir = out / "toy" / "1.2.3" / "toy_source"
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(stage_dir.glob("seq*.h5"))) < 3:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = len(list(stage_dir.glob("seq*.h5")))
+    assert 3 <= finished < 8, finished
+    resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert (f"toy_source: done {8 - finished}, skipped {finished} (up to date)"
+            in resumed.stdout), resumed.stdout
+    # the interrupted-then-resumed build equals an uninterrupted one
+    ref_out = tmp_path / "ref"
+    build(pipe, raw, ref_out, target="toy_source")
+    assert_same_arrays(arrays_of(out, "toy_source"), arrays_of(ref_out, "toy_source"))
+    assert not list(stage_dir.glob(".*tmp*"))  # the resumed build removed the killed temporaries
+    man = Manifest.load(out / "toy" / "1.2.3")
+    assert sorted(man.rows("toy_source")) == [f"seq{i:02d}" for i in range(8)]
+
+
+def test_dry_run_prints_reasons_and_writes_nothing(toy, capsys):
+    pipe, raw, out = toy
+    rc = main(["build", "--pipeline", str(pipe), "--raw-root", str(raw), "--out", str(out),
+               "--dry-run", "--only", "seq0[01]"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "toy_source: 2 sequences: 2 missing" in text
+    assert "would run seq01: not built yet" in text
+    assert not (out / "toy" / "1.2.3" / "manifest.json").exists()

@@ -1,0 +1,161 @@
+"""Shard schema, round trips through open_dataset, and refusal of bad shards and manifests."""
+from __future__ import annotations
+
+import json
+import multiprocessing
+
+import h5py
+import numpy as np
+import pytest
+
+from mhad_ext.dataset import open_dataset
+from mhad_ext.errors import FormatVersionError, ShardError
+from mhad_ext.sequence import Sequence
+from mhad_ext.shards.manifest import Manifest
+from mhad_ext.shards.store import (content_hash, read_sequence, validate_shard, write_shard)
+from mhad_ext.skeletons import MHAD16
+
+
+def make_seq(seq_id="S01_A04_R02", frames=50, seed=0, reference=True):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0, 300, (frames, 16, 3)).astype(np.float32)
+    m = rng.random((frames, 16)) > 0.1
+    x[~m] = np.nan
+    arrays = {"time_s": np.arange(frames) / 30.0, "positions": x, "mask": m,
+              "R": np.eye(3), "confidence": rng.random((frames, 16)).astype(np.float32)}
+    fields = ("positions",)
+    if reference:
+        arrays["reference"] = rng.normal(0, 300, (frames, 16, 3)).astype(np.float32)
+        arrays["reference_mask"] = np.ones((frames, 16), bool)
+        fields = ("positions", "reference")
+    return Sequence(seq_id, arrays, MHAD16.joint_names, MHAD16.parents, 30.0, source="test",
+                    reference="reference" if reference else None, position_fields=fields,
+                    array_units={"R": "1", "confidence": "1"}, params={"window_frames": 7},
+                    fingerprint="ab" * 32, attrs={"kinect": "K01"})
+
+
+def write_dataset(root, seqs, stage="debias"):
+    """A version folder with a manifest, as a build writes it."""
+    man = Manifest.new(root, dataset="mhad_extended", dataset_version="0.1.0")
+    man.data["pipeline"] = {"final_stage": stage}
+    for s in seqs:
+        write_shard(root / stage / f"{s.id}.h5", [s], dataset="mhad_extended",
+                    dataset_version="0.1.0", stage=stage)
+        man.set_row(stage, s.id, {"status": "ok", "shard": f"{stage}/{s.id}.h5",
+                                  "fingerprint": s.fingerprint, "meta": {"kinect": "K01"},
+                                  "n_frames": s.n_frames})
+    man.save()
+    return root
+
+
+def test_round_trip_keeps_units_names_parents_nan_and_mask(tmp_path):
+    seq = make_seq()
+    root = write_dataset(tmp_path / "v", [seq])
+    back = open_dataset(root)["S01_A04_R02"]
+    assert back.units == "mm" and back.joint_names == MHAD16.joint_names
+    assert back.parents == MHAD16.parents and back.fps == 30.0
+    np.testing.assert_array_equal(back.mask, seq.mask)
+    np.testing.assert_array_equal(np.isnan(back.positions).any(-1), ~seq.mask)
+    np.testing.assert_array_equal(back.positions, seq.positions)
+    np.testing.assert_array_equal(back.reference_positions, seq.arrays["reference"])
+    assert back.params == {"window_frames": 7} and back.attrs["kinect"] == "K01"
+    assert back.array_units == {"R": "1", "confidence": "1"}
+    assert content_hash(back.arrays) == content_hash(seq.arrays)
+    with h5py.File(root / "debias" / "S01_A04_R02.h5") as f:
+        d = f["S01_A04_R02/positions"]
+        assert d.attrs["units"] == "mm" and d.attrs["mask"] == "mask"
+        assert d.compression == "gzip" and d.shuffle and d.fletcher32 and d.chunks[0] == 50
+        assert f.attrs["format_version"] == 1 and f.attrs["stage"] == "debias"
+
+
+def test_dataset_filter_dataframe_windows(tmp_path):
+    seqs = [make_seq(f"S0{s}_A0{a}_R01", frames=40 + 10 * a, seed=s * 10 + a)
+            for s in (1, 2) for a in (1, 4)]
+    ds = open_dataset(write_dataset(tmp_path / "v", seqs))
+    assert len(ds) == 4 and ds.ids == ["S01_A01_R01", "S01_A04_R01", "S02_A01_R01",
+                                       "S02_A04_R01"]
+    assert [s.id for s in ds] == ds.ids
+    assert ds.filter(subject=2).ids == ["S02_A01_R01", "S02_A04_R01"]
+    assert ds.filter(subject="S01", action=[4]).ids == ["S01_A04_R01"]
+    assert len(ds.filter(kinect="K02")) == 0
+    df = ds.filter(subject=1, action=1).to_dataframe()
+    assert list(df.columns) == ["sequence", "frame", "time_s", "joint", "x", "y", "z", "valid"]
+    assert len(df) == 50 * 16
+    row = df[(df.frame == 7) & (df.joint == "LWrist")].iloc[0]
+    src = seqs[0]
+    j = MHAD16.index("LWrist")
+    assert row.valid == src.mask[7, j]
+    np.testing.assert_allclose([row.x, row.y, row.z], src.positions[7, j], equal_nan=True)
+    wins = list(ds.windows(45, step=10, with_info=True))
+    # frames 50, 80, 50, 80 -> 1, 4, 1, 4 windows of 45
+    assert len(wins) == 10
+    sid, start, w = wins[2]
+    assert (sid, start, w.shape) == ("S01_A04_R01", 10, (45, 16, 3))
+    np.testing.assert_array_equal(w, seqs[1].positions[10:55])
+    with pytest.raises(KeyError, match="no sequence 'S09_A01_R01'"):
+        ds["S09_A01_R01"]
+
+
+def _read_in_child(path):
+    ds = open_dataset(path)
+    return float(np.nansum([np.nansum(s.positions) for s in ds]))
+
+
+def test_dataset_reads_from_several_processes(tmp_path):
+    root = write_dataset(tmp_path / "v", [make_seq(f"S01_A0{a}_R01", seed=a) for a in range(1, 5)])
+    expected = _read_in_child(root)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        assert pool.map(_read_in_child, [root] * 4) == [expected] * 4
+
+
+def test_other_format_version_is_refused_clearly(tmp_path):
+    p = tmp_path / "x.h5"
+    write_shard(p, [make_seq()], dataset="d", dataset_version="0.1.0", stage="s")
+    with h5py.File(p, "a") as f:
+        f.attrs["format_version"] = 2
+    with pytest.raises(FormatVersionError, match="format_version 2.*reads format_version 1.*upgrade"):
+        read_sequence(p)
+    with h5py.File(p, "a") as f:
+        f.attrs["format_version"] = 0
+    with pytest.raises(FormatVersionError, match="rebuild the dataset"):
+        read_sequence(p)
+
+
+def test_writer_refuses_zero_for_missing_and_unitless_arrays(tmp_path):
+    seq = make_seq()
+    seq.arrays["positions"][~seq.mask] = 0.0     # the classic mistake: 0 instead of NaN
+    with pytest.raises(ShardError, match="NaN and mask disagree"):
+        write_shard(tmp_path / "a.h5", [seq], dataset="d", dataset_version="0.1.0", stage="s")
+    seq = make_seq()
+    del seq.array_units["R"]
+    with pytest.raises(ShardError, match="array R has no unit"):
+        write_shard(tmp_path / "b.h5", [seq], dataset="d", dataset_version="0.1.0", stage="s")
+    assert not list(tmp_path.iterdir())   # nothing half-written is left behind
+
+
+def test_validate_catches_truncation_and_chunk_corruption(tmp_path):
+    p = tmp_path / "x.h5"
+    write_shard(p, [make_seq(frames=2000)], dataset="d", dataset_version="0.1.0", stage="s")
+    assert validate_shard(p) == []
+    with h5py.File(p) as f:
+        offset = f["S01_A04_R02/positions"].id.get_chunk_info(0).byte_offset
+    data = bytearray(p.read_bytes())
+    data[offset + 100] ^= 0x01
+    p.write_bytes(bytes(data))
+    problems = validate_shard(p)
+    assert problems and "checksum" in " ".join(problems).lower()
+    p.write_bytes(bytes(data[: len(data) // 3]))
+    assert validate_shard(p) != []
+
+
+def test_manifest_paths_cannot_escape(tmp_path):
+    root = write_dataset(tmp_path / "v", [make_seq()])
+    man = json.loads((root / "manifest.json").read_text())
+    man["stages"]["debias"]["sequences"]["S01_A04_R02"]["shard"] = "../../etc/passwd"
+    (root / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ShardError, match="escapes the dataset folder"):
+        open_dataset(root)
+    man["stages"]["debias"]["sequences"] = {"../x": {"shard": "debias/x.h5"}}
+    (root / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ShardError, match="invalid sequence id"):
+        Manifest.load(root)
