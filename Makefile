@@ -1,0 +1,52 @@
+# mhad_ext: build the extended Berkeley MHAD.
+#   make mhad-extended            build on the embedded synthetic sample (or MHAD_ROOT=/path/to/MHAD)
+#   make test                     run the test suite
+PYTHON  ?= python3
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+OUT     ?= out
+WORKERS ?= 1
+# The synthetic default input is generated once into this cache, keyed by its parameters.
+export MHAD_EXT_CACHE ?= $(CURDIR)/.cache
+
+RAW_ARG := $(if $(MHAD_ROOT),--raw-root $(MHAD_ROOT),)
+
+.PHONY: install system-deps mhad-extended test bench lint clean distclean
+
+install: system-deps $(VENV)/.installed
+
+# Open3D (the synthetic renderer) needs libusb-1.0 at import time.
+system-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing libusb-1.0-0 (needed by open3d)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	  else \
+	    echo "please install the system package libusb-1.0-0 (sudo apt-get install libusb-1.0-0): open3d needs it"; exit 1; \
+	  fi; \
+	fi
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test,bench,lint]"
+	touch $@
+
+mhad-extended: install
+	$(VENV)/bin/mhad_ext build $(RAW_ARG) --out $(OUT) --workers $(WORKERS)
+
+test: install
+	$(PY) -m pytest -q
+
+bench: install
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+lint: install
+	$(VENV)/bin/ruff check mhad_ext tests bench
+
+clean:
+	rm -rf $(OUT) .cache .pytest_cache .ruff_cache build *.egg-info
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV)
