@@ -130,3 +130,47 @@ class Manifest:
     @property
     def final_stage(self) -> str | None:
         return self.data.get("pipeline", {}).get("final_stage")
+
+
+# Cross-machine tolerance for `compare_manifests`: float32 positions in mm whose libraries differ
+# (numpy, BLAS, HDF5 builds) may differ in the last bits; per-array means must agree this well.
+STATS_ATOL = 0.01   # mm (or the array's unit)
+STATS_RTOL = 1e-6
+
+
+def compare_manifests(built: dict, expected: dict, *, exact: bool | None = None) -> list[str]:
+    """Differences between two manifests' sequences (empty if they agree).
+
+    ``exact`` compares content hashes; by default it is used when both were written in the same
+    environment (same Python, numpy, scipy, h5py, HDF5, machine), else the per-array statistics
+    are compared within STATS_ATOL + STATS_RTOL·|value|.
+    """
+    if exact is None:
+        exact = built.get("environment") == expected.get("environment")
+    diffs = []
+    for stage, info in expected.get("stages", {}).items():
+        got = built.get("stages", {}).get(stage, {}).get("sequences", {})
+        for seq_id, row in info.get("sequences", {}).items():
+            other = got.get(seq_id)
+            if other is None or other.get("status") != row.get("status"):
+                diffs.append(f"{stage}/{seq_id}: status {None if other is None else other.get('status')}"
+                             f" != {row.get('status')}")
+                continue
+            if row.get("status") != "ok":
+                continue
+            if exact:
+                if other["content_hash"] != row["content_hash"]:
+                    diffs.append(f"{stage}/{seq_id}: content hash differs")
+                continue
+            for name, st in row.get("stats", {}).items():
+                ost = other.get("stats", {}).get(name)
+                if ost is None:
+                    diffs.append(f"{stage}/{seq_id}: array {name} missing")
+                    continue
+                for k, v in st.items():
+                    if abs(ost.get(k, float("inf")) - v) > STATS_ATOL + STATS_RTOL * abs(v):
+                        diffs.append(f"{stage}/{seq_id}/{name}: {k} {ost.get(k)} != {v}")
+        extra = set(got) - set(info.get("sequences", {}))
+        if extra:
+            diffs.append(f"{stage}: unexpected sequences {sorted(extra)}")
+    return diffs

@@ -1,0 +1,411 @@
+"""Simulated OpenPose BODY_25 output for the synthetic MHAD tree.
+
+Real D-Mocap is OpenPose keypoints lifted with the Kinect depth at their pixel. Its errors come
+from how the 2D detector fails, so the simulator corrupts the true keypoints the same ways:
+
+- pixel noise on every keypoint;
+- **edge jitter**: wrists, elbows and ankles land just off the limb's silhouette, so their depth
+  pixel reads the background; this is the dominant error of real D-Mocap (published median
+  errors are largest for the wrists, FORMATS.md §3);
+- **hidden joints** (found by depth-testing the true joint against the rendered depth): dropped,
+  or guessed with a larger drift and a low confidence;
+- left/right swaps of the lower arms or lower legs for a few frames;
+- rare wild outliers, random misses, frames where the subject is not detected;
+- spurious extra people (partial skeletons elsewhere in the image), shuffled in person order.
+
+Missing keypoints are written as raw OpenPose writes them: x = y = c = 0. Everything is in
+pixels of the 640x480 Kinect image; probabilities are per joint-frame unless stated otherwise.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from mhad_ext.errors import ConfigError
+from mhad_ext.skeletons import BODY_25, MHAD_BVH
+from mhad_ext.synth.camera import Camera
+from mhad_ext.synth.render import HEEL_RADIUS_MM, head_sphere_mm, heel_points_mm, joint_radius_mm
+
+_J = MHAD_BVH.index
+_K = BODY_25.index
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-9, n, 1.0)
+
+
+# Face keypoints as directions from the head-sphere centre, in the head frame (lateral to the
+# subject's left, up, forward); they lie on the rendered head sphere so their depth pixel is the head.
+_FACE_DIRS = {
+    "Nose": (0.0, -0.15, 1.0),
+    "REye": (-0.35, 0.1, 0.9), "LEye": (0.35, 0.1, 0.9),
+    "REar": (-1.0, 0.0, -0.1), "LEar": (1.0, 0.0, -0.1),
+}
+SMALL_TOE_LATERAL_MM = 40.0  # small toe: this far outward of the big toe ...
+SMALL_TOE_BACK_MM = 25.0  # ... and this far back towards the heel
+
+
+def body25_from_mhad_bvh(joints_mm: np.ndarray) -> np.ndarray:
+    """BODY_25 anatomical points (..., 25, 3) mm from MHAD_BVH positions (..., 35, 3) mm.
+
+    Choices (OpenPose's keypoints are anatomical landmarks, the BVH joints are rotation centres):
+    Neck = midpoint of the shoulders (RightArm, LeftArm), as OpenPose's neck is trained (the BVH
+    Neck joint sits ~60 mm higher, at the base of the neck); MidHip = Hips; hips, knees, ankles,
+    shoulders, elbows, wrists = RightUpLeg/LeftUpLeg, RightLeg, RightFoot, RightArm, RightForeArm,
+    RightHand (and left); BigToe = ToeBase_Site; SmallToe = 40 mm outward and 25 mm back of it;
+    Heel = :func:`mhad_ext.synth.render.heel_points_mm`; nose, eyes and ears lie on the rendered
+    head sphere, oriented by Neck -> Head (up) and the shoulder line (lateral).
+    """
+    X = np.asarray(joints_mm, dtype=np.float64)
+    if X.shape[-2:] != (MHAD_BVH.n_joints, 3):
+        raise ValueError(f"joints_mm must be (..., {MHAD_BVH.n_joints}, 3), got {X.shape}")
+    g = lambda name: X[..., _J(name), :]  # noqa: E731
+    out = np.zeros(X.shape[:-2] + (BODY_25.n_joints, 3))
+    out[..., _K("Neck"), :] = 0.5 * (g("RightArm") + g("LeftArm"))
+    out[..., _K("MidHip"), :] = g("Hips")
+    for s, side in (("R", "Right"), ("L", "Left")):
+        for kp, joint in (("Shoulder", "Arm"), ("Elbow", "ForeArm"), ("Wrist", "Hand"),
+                          ("Hip", "UpLeg"), ("Knee", "Leg"), ("Ankle", "Foot")):
+            out[..., _K(s + kp), :] = g(side + joint)
+        toe, ankle, knee = g(side + "ToeBase_Site"), g(side + "Foot"), g(side + "Leg")
+        up, fwd = _unit(knee - ankle), _unit(toe - ankle)
+        outward = np.cross(up, fwd) * (1.0 if s == "L" else -1.0)  # up x forward = subject's left
+        out[..., _K(s + "BigToe"), :] = toe
+        out[..., _K(s + "SmallToe"), :] = (toe + SMALL_TOE_LATERAL_MM * _unit(outward)
+                                           - SMALL_TOE_BACK_MM * fwd)
+    heels = heel_points_mm(X)
+    out[..., _K("RHeel"), :], out[..., _K("LHeel"), :] = heels[..., 0, :], heels[..., 1, :]
+    centre, radius = head_sphere_mm(X)
+    up = _unit(g("Head") - g("Neck"))
+    lateral = g("LeftArm") - g("RightArm")
+    lateral = _unit(lateral - np.sum(lateral * up, axis=-1, keepdims=True) * up)
+    forward = np.cross(lateral, up)
+    for name, (a, b, c) in _FACE_DIRS.items():
+        out[..., _K(name), :] = centre + radius * _unit(a * lateral + b * up + c * forward)
+    return out
+
+
+# The MHAD_BVH joint whose capsule radius bounds how deep a BODY_25 point lies behind the surface.
+_RADIUS_SOURCE = {"Neck": "spine2", "MidHip": "Hips"}
+for _s, _side in (("R", "Right"), ("L", "Left")):
+    _RADIUS_SOURCE.update({_s + "Shoulder": _side + "Arm", _s + "Elbow": _side + "ForeArm",
+                           _s + "Wrist": _side + "Hand", _s + "Hip": _side + "UpLeg",
+                           _s + "Knee": _side + "Leg", _s + "Ankle": _side + "Foot",
+                           _s + "BigToe": _side + "ToeBase_Site", _s + "SmallToe": _side + "ToeBase_Site"})
+
+
+def _keypoint_radius_mm() -> np.ndarray:
+    """How far (mm) behind the visible body surface each BODY_25 point may lie, shape (25,).
+
+    Face points lie on the head sphere (0); heels on the heel capsule's end (its radius).
+    """
+    r_joint = joint_radius_mm()
+    r = np.zeros(BODY_25.n_joints)
+    for kp, joint in _RADIUS_SOURCE.items():
+        r[_K(kp)] = r_joint[_J(joint)]
+    r[[_K("RHeel"), _K("LHeel")]] = HEEL_RADIUS_MM
+    return r
+
+
+KEYPOINT_RADIUS_MM = _keypoint_radius_mm()
+_FOOT = np.array([_K(n) for n in ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")])
+#: Slots exchanged by a left/right swap: lower arms (elbow, wrist) and lower legs (knee down).
+SWAP_GROUPS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "arms": (tuple(_K(n) for n in ("RElbow", "RWrist")), tuple(_K(n) for n in ("LElbow", "LWrist"))),
+    "legs": (tuple(_K(n) for n in ("RKnee", "RAnkle", "RBigToe", "RSmallToe", "RHeel")),
+             tuple(_K(n) for n in ("LKnee", "LAnkle", "LBigToe", "LSmallToe", "LHeel"))),
+}
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Corruption model of the simulated detector. Defaults are plausible, not fitted.
+
+    Distances in px of the 640x480 image; rates are probabilities per joint-frame unless noted.
+    """
+
+    pixel_noise_px: float = 1.5  # Gaussian σ on every detected keypoint
+    edge_jitter_rate: float = 0.15  # of visible edge_jitter_joints, pushed off the silhouette
+    edge_jitter_px: float = 4.0  # landing distance beyond the silhouette edge ~ U(1, this)
+    edge_jitter_angle_deg: float = 30.0  # deviation from perpendicular to the limb, ~ U(±this)
+    edge_jitter_joints: tuple[str, ...] = ("RWrist", "LWrist", "RElbow", "LElbow", "RAnkle", "LAnkle")
+    occlusion_margin_mm: float = 40.0  # hidden if rendered depth < joint z - radius - margin
+    hidden_missing_prob: float = 0.6  # a hidden joint is dropped (c = 0) with this probability,
+    hidden_noise_px: float = 8.0  # ... else guessed with this Gaussian σ and a low confidence
+    swap_rate: float = 0.01  # per frame and limb pair (arms, legs): a left/right swap starts
+    swap_max_frames: int = 4  # swap length ~ U{1..this} frames
+    outlier_rate: float = 0.003  # wild outliers ...
+    outlier_px: float = 80.0  # ... displaced by U(0.5, 1.5) x this in a random direction
+    dropout_rate: float = 0.01  # visible joints missed anyway
+    subject_miss_rate: float = 0.005  # per frame: the subject is not detected at all
+    spurious_person_rate: float = 0.03  # per frame: a spurious partial person appears ...
+    spurious_max_frames: int = 10  # ... and stays U{1..this} frames
+    confidence_mean: float = 0.8  # confidence of a clean detection ~ N(mean, sd)
+    confidence_sd: float = 0.08
+    foot_confidence_mean: float = 0.5  # toes and heels are detected less surely
+    low_confidence: tuple[float, float] = (0.05, 0.35)  # hidden-joint guesses, spurious people
+    outlier_confidence: tuple[float, float] = (0.1, 0.6)
+    jitter_confidence_factor: tuple[float, float] = (0.75, 1.0)  # OpenPose is sure of edge misses
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name.endswith(("_rate", "_prob")) and not 0.0 <= v <= 1.0:
+                raise ConfigError(f"SimParams.{f.name} = {v} is not a probability",
+                                  fix=f"set {f.name} in [0, 1]")
+            if f.name.endswith(("_px", "_mm", "_deg", "_sd")) and not v >= 0.0:
+                raise ConfigError(f"SimParams.{f.name} = {v} must be >= 0", fix=f"set {f.name} >= 0")
+            if f.name.endswith("_frames") and not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"SimParams.{f.name} = {v} must be an integer >= 1",
+                                  fix=f"set {f.name} to 1 or more")
+            if f.name.endswith(("_confidence", "_factor")) and not 0.0 < v[0] <= v[1] <= 1.0:
+                raise ConfigError(f"SimParams.{f.name} = {v} must be (lo, hi) with 0 < lo <= hi <= 1",
+                                  fix=f"set {f.name} to an increasing pair in (0, 1]")
+        for name in self.edge_jitter_joints:
+            if name not in BODY_25.joint_names:
+                raise ConfigError(f"SimParams.edge_jitter_joints names {name!r}, not a BODY_25 joint",
+                                  fix=f"use names from {', '.join(BODY_25.joint_names)}")
+        if not 0.0 < self.confidence_mean <= 1.0 or not 0.0 < self.foot_confidence_mean <= 1.0:
+            raise ConfigError("SimParams confidence means must be in (0, 1]",
+                              fix="set confidence_mean and foot_confidence_mean in (0, 1]")
+
+
+@dataclass
+class SimTruth:
+    """Ground truth of a simulation, per frame and BODY_25 joint of the subject.
+
+    ``uv_true_px``, ``z_true_mm``, ``depth_at_true_mm``, ``in_view`` and ``hidden`` describe the
+    true joint. ``jittered``, ``outlier``, ``swapped`` and ``missing`` describe the value written
+    in that joint's output slot: after a swap, ``jittered[f, RWrist]`` says whether the (left)
+    wrist keypoint now in the RWrist slot was jittered.
+    """
+
+    uv_true_px: np.ndarray  # (F, 25, 2) distorted projection of the true BODY_25 points
+    z_true_mm: np.ndarray  # (F, 25) their camera depth
+    depth_at_true_mm: np.ndarray  # (F, 25) rendered depth at the true pixel (0 = none / out)
+    subject_index: np.ndarray  # (F,) index of the subject in that frame's people, -1 = absent
+    in_view: np.ndarray  # (F, 25) bool: inside the image and in front of the camera
+    hidden: np.ndarray  # (F, 25) bool: depth test says something is in front of the joint
+    jittered: np.ndarray  # (F, 25) bool: pushed off the silhouette
+    outlier: np.ndarray  # (F, 25) bool
+    swapped: np.ndarray  # (F, 25) bool
+    missing: np.ndarray  # (F, 25) bool: written as 0, 0, 0 (includes frames without the subject)
+    n_spurious: np.ndarray  # (F,) spurious people in the frame
+
+
+def _round_sig6(a: np.ndarray) -> np.ndarray:
+    """Round to the 6 significant digits OpenPose writes, so memory equals the JSON on disk."""
+    flat = np.asarray(a, dtype=np.float64).ravel()
+    return np.array([float(f"{v:.6g}") for v in flat]).reshape(np.shape(a))
+
+
+def _event_mask(rng, n_frames: int, rate: float, max_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: is an event active, and the frame its current occurrence started."""
+    starts = rng.random(n_frames) < rate
+    lengths = rng.integers(1, max_frames + 1, size=n_frames)
+    active = np.zeros(n_frames, dtype=bool)
+    origin = np.full(n_frames, -1)
+    for f in np.flatnonzero(starts):  # later starts overwrite: events do not stack
+        active[f:f + lengths[f]] = True
+        origin[f:f + lengths[f]] = f
+    return active, origin
+
+
+def _sample_depth(depth_frames, uv: np.ndarray, in_view: np.ndarray) -> np.ndarray:
+    """Depth (F, 25) at the rounded pixels; 0 where out of view. Reads each frame once."""
+    F = uv.shape[0]
+    out = np.zeros(uv.shape[:2])
+    px = np.where(in_view[..., None], np.rint(np.nan_to_num(uv)), 0).astype(int)
+    n = 0
+    for f, frame in enumerate(depth_frames):
+        if f >= F:
+            raise ValueError(f"depth_frames has more frames than joints_mm ({F})")
+        d = np.asarray(frame)
+        out[f] = np.where(in_view[f], d[px[f, :, 1], px[f, :, 0]], 0)
+        n += 1
+    if n != F:
+        raise ValueError(f"depth_frames has {n} frames but joints_mm has {F}")
+    return out
+
+
+def simulate_keypoints(camera: Camera, joints_mm: np.ndarray,
+                       depth_frames: Sequence[np.ndarray] | Iterable[np.ndarray],
+                       params: SimParams = SimParams(), seed: int = 0,
+                       ) -> tuple[list[list[np.ndarray]], SimTruth]:
+    """Simulated OpenPose people per frame, and the ground truth of every corruption.
+
+    ``joints_mm`` (F, 35, 3) world mm (MHAD_BVH); ``depth_frames`` the F rendered (H, W) uint16
+    depth images of the same frames (any sequence or iterable, read once in order). Returns
+    ``people[f]``: a list of (25, 3) arrays (x_px, y_px, c) in shuffled order (find the subject
+    via ``truth.subject_index``), values rounded as OpenPose writes them.
+    """
+    p = params
+    rng = np.random.default_rng(seed)
+    J = np.asarray(joints_mm, dtype=np.float64)
+    if J.ndim != 3 or J.shape[1:] != (MHAD_BVH.n_joints, 3):
+        raise ValueError(f"joints_mm must be (F, {MHAD_BVH.n_joints}, 3), got {J.shape}")
+    F, K = J.shape[0], BODY_25.n_joints
+    W, H = camera.width, camera.height
+    uv_true, z = camera.project(body25_from_mhad_bvh(J))
+    in_view = (np.isfinite(uv_true).all(-1) & (z > 0) & (uv_true[..., 0] > -0.5) & (uv_true[..., 0] < W - 0.5)
+               & (uv_true[..., 1] > -0.5) & (uv_true[..., 1] < H - 0.5))
+    d_true = _sample_depth(depth_frames, uv_true, in_view)
+    hidden = in_view & (d_true > 0) & (d_true < z - KEYPOINT_RADIUS_MM - p.occlusion_margin_mm)
+    visible = in_view & ~hidden
+
+    uv = np.nan_to_num(uv_true) + rng.normal(0.0, p.pixel_noise_px, size=(F, K, 2))
+    conf_mean = np.full(K, p.confidence_mean)
+    conf_mean[_FOOT] = p.foot_confidence_mean
+    conf = np.clip(conf_mean + rng.normal(0.0, p.confidence_sd, size=(F, K)), 0.05, 1.0)
+
+    # edge jitter: perpendicular-ish to the limb, to just beyond its silhouette
+    can_jitter = np.zeros(K, dtype=bool)
+    can_jitter[[_K(n) for n in p.edge_jitter_joints]] = True
+    jittered = visible & can_jitter & (rng.random((F, K)) < p.edge_jitter_rate)
+    limb = uv_true - uv_true[:, list(np.maximum(BODY_25.parents, 0)), :]
+    normal = _unit(np.nan_to_num(np.stack([-limb[..., 1], limb[..., 0]], axis=-1)))
+    angle = np.radians(rng.uniform(-p.edge_jitter_angle_deg, p.edge_jitter_angle_deg, (F, K)))
+    angle += np.pi * (rng.random((F, K)) < 0.5)  # either side of the limb
+    c, s = np.cos(angle), np.sin(angle)
+    push_dir = np.stack([c * normal[..., 0] - s * normal[..., 1], s * normal[..., 0] + c * normal[..., 1]], -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        radius_px = np.where(z > 0, KEYPOINT_RADIUS_MM * camera.K[0, 0] / z, 0.0)
+    push = radius_px + rng.uniform(1.0, max(p.edge_jitter_px, 1.0), (F, K))
+    uv = np.where(jittered[..., None], uv + push[..., None] * push_dir, uv)
+    conf = np.where(jittered, conf * rng.uniform(*p.jitter_confidence_factor, (F, K)), conf)
+
+    # hidden joints: dropped, or guessed with drift and low confidence
+    hidden_drop = hidden & (rng.random((F, K)) < p.hidden_missing_prob)
+    drift = rng.normal(0.0, p.hidden_noise_px, size=(F, K, 2))
+    uv = np.where((hidden & ~hidden_drop)[..., None], uv + drift, uv)
+    conf = np.where(hidden, rng.uniform(*p.low_confidence, (F, K)), conf)
+
+    # wild outliers
+    present = in_view & ~hidden_drop
+    outlier = present & (rng.random((F, K)) < p.outlier_rate)
+    theta = rng.uniform(0.0, 2 * np.pi, (F, K))
+    mag = p.outlier_px * rng.uniform(0.5, 1.5, (F, K))
+    uv = np.where(outlier[..., None], uv + mag[..., None] * np.stack([np.cos(theta), np.sin(theta)], -1), uv)
+    conf = np.where(outlier, rng.uniform(*p.outlier_confidence, (F, K)), conf)
+
+    missing = ~present | (rng.random((F, K)) < p.dropout_rate)
+
+    # left/right swaps of lower arms / lower legs, for a few frames
+    swapped = np.zeros((F, K), dtype=bool)
+    labels = [jittered, outlier, missing]  # these follow the value into its new slot
+    for right, left in SWAP_GROUPS.values():
+        active, _ = _event_mask(rng, F, p.swap_rate, p.swap_max_frames)
+        both = np.array(right + left)
+        exchanged = np.array(left + right)
+        for arr in [uv, conf] + labels:
+            arr[np.ix_(active, both)] = arr[np.ix_(active, exchanged)]
+        swapped[np.ix_(active, both)] = True
+
+    uv = np.clip(uv, 0.0, [W - 1.0, H - 1.0])  # OpenPose never reports outside the image
+    subject = np.concatenate([uv, conf[..., None]], axis=-1)
+    subject[missing] = 0.0
+    subject = _round_sig6(subject)
+    missing |= subject[..., 2] <= 0.0  # (a confidence that rounds to 0 is a miss)
+
+    subject_absent = rng.random(F) < p.subject_miss_rate
+    spurious_active, spurious_origin = _event_mask(rng, F, p.spurious_person_rate, p.spurious_max_frames)
+    spurious = _spurious_people(rng, uv_true, in_view, spurious_active, spurious_origin, p, W, H)
+
+    people: list[list[np.ndarray]] = []
+    subject_index = np.full(F, -1)
+    for f in range(F):
+        frame = [] if subject_absent[f] else [subject[f]]
+        frame += spurious[f]
+        order = rng.permutation(len(frame)) if len(frame) > 1 else np.arange(len(frame))
+        if not subject_absent[f]:
+            subject_index[f] = int(np.flatnonzero(order == 0)[0])
+        people.append([frame[i] for i in order])
+    missing = missing | subject_absent[:, None]
+    truth = SimTruth(uv_true, z, d_true, subject_index, in_view, hidden, jittered & ~missing,
+                     outlier & ~missing, swapped, missing, np.array([len(s) for s in spurious]))
+    return people, truth
+
+
+def _spurious_people(rng, uv_true, in_view, active, origin, p: SimParams, W: int, H: int):
+    """Per frame, a list of spurious partial people (25, 3) (x, y, c): the subject's 2D shape
+    shrunk and moved elsewhere, some joints only, low confidences; steady over an event."""
+    F, K = uv_true.shape[:2]
+    out: list[list[np.ndarray]] = [[] for _ in range(F)]
+    events: dict[int, tuple] = {}
+    for f in np.flatnonzero(active):
+        o = int(origin[f])
+        if o not in events:  # the look of this spurious person, drawn once per event
+            keep = rng.random(K) < rng.uniform(0.35, 0.9)
+            events[o] = (rng.uniform(0.3, 0.8), keep & in_view[o], rng.uniform(*p.low_confidence, K),
+                         rng.uniform((0.15 * W, 0.2 * H), (0.85 * W, 0.8 * H)))
+        scale, keep, base_conf, centre = events[o]
+        if keep.sum() < 3:
+            continue
+        shape = uv_true[o] - uv_true[o][in_view[o]].mean(axis=0)
+        pts = centre + scale * np.nan_to_num(shape) + rng.normal(0.0, p.pixel_noise_px, (K, 2))
+        ok = keep & np.all((pts >= 0) & (pts <= (W - 1, H - 1)), axis=1)
+        if ok.sum() < 3:
+            continue
+        person = np.zeros((K, 3))
+        person[ok, :2] = pts[ok]
+        person[ok, 2] = np.clip(base_conf[ok] + rng.normal(0.0, 0.03, ok.sum()), 0.02, 1.0)
+        out[f].append(_round_sig6(person))
+    return out
+
+
+# ---------------------------------------------------------------------------------------- JSON
+
+def _fmt(v: float) -> str:
+    """A number as OpenPose's C++ writer prints it (6 significant digits, no trailing zeros)."""
+    if not np.isfinite(v):
+        raise ValueError(f"cannot write non-finite keypoint value {v} to OpenPose JSON")
+    s = f"{v:.6g}"
+    return "0" if s == "-0" else s
+
+
+def openpose_json_name(stem: str, frame_index: int) -> str:
+    """``<stem>_<12-digit frame>_keypoints.json`` (just ``<frame>_keypoints.json`` if stem is empty)."""
+    if frame_index < 0:
+        raise ValueError(f"frame_index must be >= 0, got {frame_index}")
+    return f"{stem}_{frame_index:012d}_keypoints.json" if stem else f"{frame_index:012d}_keypoints.json"
+
+
+def openpose_json_text(people: Sequence[np.ndarray]) -> str:
+    """The exact text OpenPose 1.3+ ``--write_json`` writes for these BODY_25 people."""
+    parts = []
+    for person in people:
+        a = np.asarray(person, dtype=np.float64)
+        if a.shape != (BODY_25.n_joints, 3):
+            raise ValueError(f"a BODY_25 person must be (25, 3) (x, y, c), got {a.shape}")
+        kp = ",".join(_fmt(v) for v in a.ravel())
+        parts.append('{"person_id":[-1],"pose_keypoints_2d":[' + kp + '],"face_keypoints_2d":[],'
+                     '"hand_left_keypoints_2d":[],"hand_right_keypoints_2d":[],"pose_keypoints_3d":[],'
+                     '"face_keypoints_3d":[],"hand_left_keypoints_3d":[],"hand_right_keypoints_3d":[]}')
+    return '{"version":1.3,"people":[' + ",".join(parts) + "]}"
+
+
+def write_openpose_json(directory: str | Path, stem: str, frame_index: int,
+                        people: Sequence[np.ndarray], *, fsync: bool = True) -> Path:
+    """Write one frame's people as OpenPose does; atomic (temp file + rename). Returns the path."""
+    directory = Path(directory)
+    path = directory / openpose_json_name(stem, frame_index)
+    data = openpose_json_text(people).encode("ascii")
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            if fsync:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path

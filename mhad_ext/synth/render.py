@@ -1,0 +1,495 @@
+"""Synthetic Kinect depth + colour frames of an MHAD_BVH skeleton, by ray casting a capsule body.
+
+The body is one capsule per non-zero-length bone of :data:`mhad_ext.skeletons.MHAD_BVH`, with
+plausible adult radii in mm, a sphere for the head and an extra heel capsule per foot. It stands
+in a room (floor at y = 0 and four walls), so pixels off the body see background depth, which is
+what a real D-Mocap pipeline reads when a 2D keypoint misses the silhouette.
+
+Depth is the camera **Z** coordinate in mm (what a Kinect reports), not the ray length; 0 means
+no reading. ``part_id`` labels what each pixel shows (:data:`PART_NAMES`, -1 = nothing).
+Ray casting uses Open3D's embree-backed ``RaycastingScene``; the static room is cast once per
+camera and cached, and each frame only casts the rays inside the body's bounding box.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Iterator, NamedTuple
+
+import numpy as np
+import open3d as o3d
+
+from mhad_ext.skeletons import MHAD_BVH
+from mhad_ext.synth.camera import Camera
+
+#: What a pixel shows; ``part_id`` is the index into this tuple, -1 = nothing (no hit / too far).
+PART_NAMES: tuple[str, ...] = (
+    "floor", "wall", "torso", "neck", "head",
+    "right_upper_arm", "right_forearm", "right_hand",
+    "left_upper_arm", "left_forearm", "left_hand",
+    "right_thigh", "right_shank", "right_foot",
+    "left_thigh", "left_shank", "left_foot",
+)
+PART_NONE = -1
+PART_FLOOR = PART_NAMES.index("floor")
+PART_WALL = PART_NAMES.index("wall")
+FIRST_BODY_PART = PART_NAMES.index("torso")
+
+_J = MHAD_BVH.index
+
+# Per bone, keyed by its child joint: (body part, lateral radius mm, front-back radius mm, lateral
+# reference). The torso is an elliptic capsule whose wide axis follows the hip line ("hips") or the
+# shoulder line ("shoulders"); limbs are round ("none"). Radii are those of an average adult.
+_BONE_TABLE: dict[str, tuple[str, float, float, str]] = {
+    "spine": ("torso", 135.0, 100.0, "hips"),
+    "spine1": ("torso", 130.0, 95.0, "hips"),
+    "spine2": ("torso", 140.0, 105.0, "shoulders"),
+    "Neck": ("torso", 95.0, 75.0, "shoulders"),
+    "Head": ("neck", 52.0, 52.0, "none"),
+    "Head_Site": ("head", 95.0, 95.0, "none"),
+    "RightShoulder": ("torso", 65.0, 65.0, "none"),
+    "RightArm": ("torso", 58.0, 58.0, "none"),
+    "RightArmRoll": ("right_upper_arm", 45.0, 45.0, "none"),
+    "RightForeArm": ("right_upper_arm", 45.0, 45.0, "none"),
+    "RightForeArmRoll": ("right_forearm", 37.0, 37.0, "none"),
+    "RightHand": ("right_forearm", 37.0, 37.0, "none"),
+    "RightHand_Site": ("right_hand", 38.0, 38.0, "none"),
+    "LeftShoulder": ("torso", 65.0, 65.0, "none"),
+    "LeftArm": ("torso", 58.0, 58.0, "none"),
+    "LeftArmRoll": ("left_upper_arm", 45.0, 45.0, "none"),
+    "LeftForeArm": ("left_upper_arm", 45.0, 45.0, "none"),
+    "LeftForeArmRoll": ("left_forearm", 37.0, 37.0, "none"),
+    "LeftHand": ("left_forearm", 37.0, 37.0, "none"),
+    "LeftHand_Site": ("left_hand", 38.0, 38.0, "none"),
+    "RightUpLeg": ("torso", 100.0, 100.0, "none"),
+    "RightUpLegRoll": ("right_thigh", 70.0, 70.0, "none"),
+    "RightLeg": ("right_thigh", 70.0, 70.0, "none"),
+    "RightLegRoll": ("right_shank", 50.0, 50.0, "none"),
+    "RightFoot": ("right_shank", 50.0, 50.0, "none"),
+    "RightToeBase": ("right_foot", 42.0, 42.0, "none"),
+    "RightToeBase_Site": ("right_foot", 30.0, 30.0, "none"),
+    "LeftUpLeg": ("torso", 100.0, 100.0, "none"),
+    "LeftUpLegRoll": ("left_thigh", 70.0, 70.0, "none"),
+    "LeftLeg": ("left_thigh", 70.0, 70.0, "none"),
+    "LeftLegRoll": ("left_shank", 50.0, 50.0, "none"),
+    "LeftFoot": ("left_shank", 50.0, 50.0, "none"),
+    "LeftToeBase": ("left_foot", 42.0, 42.0, "none"),
+    "LeftToeBase_Site": ("left_foot", 30.0, 30.0, "none"),
+}
+#: Heel capsule per foot: ankle -> heel point (see :func:`heel_points_mm`), radius mm.
+HEEL_RADIUS_MM = 38.0
+#: Head sphere radius in mm, centred at the middle of Head -> Head_Site.
+HEAD_RADIUS_MM = _BONE_TABLE["Head_Site"][1]
+#: Bones shorter than this (roll joints sitting on their parent) get no capsule.
+MIN_BONE_LENGTH_MM = 1.0
+
+_REF_CODE = {"none": 0, "hips": 1, "shoulders": 2}
+_child = np.array([c for c, _ in MHAD_BVH.bones()] + [_J("RightFoot"), _J("LeftFoot")])
+_parent = np.array([p for _, p in MHAD_BVH.bones()] + [_J("RightFoot"), _J("LeftFoot")])
+_rows = [_BONE_TABLE[MHAD_BVH.joint_names[c]] for c, _ in MHAD_BVH.bones()]
+_rows += [("right_foot", HEEL_RADIUS_MM, HEEL_RADIUS_MM, "none"),
+          ("left_foot", HEEL_RADIUS_MM, HEEL_RADIUS_MM, "none")]
+_N_SKELETON_BONES = len(MHAD_BVH.bones())
+_bone_part = np.array([PART_NAMES.index(r[0]) for r in _rows], dtype=np.int16)
+_bone_radii = np.array([[r[1], r[2], min(r[1], r[2])] for r in _rows])  # lateral, depth, axial
+_bone_ref = np.array([_REF_CODE[r[3]] for r in _rows])
+_bone_joints = np.stack([_parent, np.concatenate([_child[:_N_SKELETON_BONES], [-1, -1]])], axis=1)
+_head_bone = [c for c, _ in MHAD_BVH.bones()].index(_J("Head_Site"))
+
+
+def joint_radius_mm() -> np.ndarray:
+    """Per MHAD_BVH joint, the largest radius (mm) of the capsules that meet there, shape (35,).
+
+    A joint's centre lies this far (at most) behind the visible body surface; tests and the
+    OpenPose simulator use it as the depth tolerance of "this pixel shows that joint".
+    """
+    r = np.zeros(MHAD_BVH.n_joints)
+    for b in range(_N_SKELETON_BONES):
+        rad = _bone_radii[b, :2].max()
+        for j in (_child[b], _parent[b]):
+            r[j] = max(r[j], rad)
+    return r
+
+
+def heel_points_mm(joints_mm: np.ndarray) -> np.ndarray:
+    """Right and left heel points (..., 2, 3) mm: behind the ankle and down along the shank.
+
+    The BVH has no heel joint; this is where the body model puts the back of the heel and where
+    the OpenPose simulator puts RHeel/LHeel.
+    """
+    out = []
+    for ankle, knee, toe in (("RightFoot", "RightLeg", "RightToeBase"),
+                             ("LeftFoot", "LeftLeg", "LeftToeBase")):
+        a, k, t = (joints_mm[..., _J(n), :] for n in (ankle, knee, toe))
+        down = _unit(a - k)
+        out.append(a + 55.0 * down - 0.3 * (t - a))
+    return np.stack(out, axis=-2)
+
+
+def head_sphere_mm(joints_mm: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre (..., 3) mm and radius mm of the head sphere (middle of Head -> Head_Site)."""
+    return 0.5 * (joints_mm[..., _J("Head"), :] + joints_mm[..., _J("Head_Site"), :]), HEAD_RADIUS_MM
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-9, n, 1.0)
+
+
+# ---- capsule template: unit directions on a sphere split at the equator ---------------------------
+_N_AROUND, _N_LAT = 12, 3
+
+
+def _capsule_template() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directions (V, 3), end flag (V,) (1 = child end) and faces (T, 3) of one capsule."""
+    phi = np.linspace(0.0, 2 * np.pi, _N_AROUND, endpoint=False)
+    # ring radius scaled so the polygon's area matches the circle's (no systematic shrink)
+    poly = np.sqrt(2 * np.pi / (_N_AROUND * np.sin(2 * np.pi / _N_AROUND)))
+    dirs, end = [np.array([0.0, 0.0, 1.0])], [1.0]
+    thetas = np.linspace(0.0, np.pi / 2, _N_LAT + 1)[1:]
+    for hemi, sign in ((1.0, 1.0), (0.0, -1.0)):
+        for th in (thetas if sign > 0 else thetas[::-1]):
+            ring = np.stack([np.sin(th) * np.cos(phi) * poly, np.sin(th) * np.sin(phi) * poly,
+                             np.full_like(phi, sign * np.cos(th))], axis=1)
+            dirs.extend(ring)
+            end.extend([hemi] * _N_AROUND)
+    dirs.append(np.array([0.0, 0.0, -1.0]))
+    end.append(0.0)
+    n_rings = 2 * _N_LAT
+    faces = [[0, 1 + (i + 1) % _N_AROUND, 1 + i] for i in range(_N_AROUND)]
+    for r in range(n_rings - 1):
+        a, b = 1 + r * _N_AROUND, 1 + (r + 1) * _N_AROUND
+        for i in range(_N_AROUND):
+            i1 = (i + 1) % _N_AROUND
+            faces.append([a + i, a + i1, b + i1])
+            faces.append([a + i, b + i1, b + i])
+    last, pole = 1 + (n_rings - 1) * _N_AROUND, 1 + n_rings * _N_AROUND
+    faces.extend([[pole, last + i, last + (i + 1) % _N_AROUND] for i in range(_N_AROUND)])
+    return np.array(dirs), np.array(end), np.array(faces, dtype=np.int64)
+
+
+_TPL_DIRS, _TPL_END, _TPL_FACES = _capsule_template()
+
+
+class Capsules(NamedTuple):
+    """The body of one frame as elliptic capsules, all in world mm.
+
+    Capsule ``i`` is the set of points within the ellipsoid of semi-axes ``radii_mm[i]`` (along
+    ``axes[i, 0]`` lateral, ``axes[i, 1]`` front-back, ``axes[i, 2]`` the bone) around the segment
+    ``start_mm[i] -> end_mm[i]``; ``part[i]`` indexes :data:`PART_NAMES`.
+    """
+
+    start_mm: np.ndarray  # (n, 3)
+    end_mm: np.ndarray  # (n, 3)
+    axes: np.ndarray  # (n, 3, 3) rows: lateral, front-back, along the bone (unit vectors)
+    radii_mm: np.ndarray  # (n, 3) lateral, front-back, axial (cap) radius
+    part: np.ndarray  # (n,) int16
+    joints: np.ndarray  # (n, 2) MHAD_BVH (parent, child) joint of each capsule; heels: (ankle, -1)
+
+
+def body_capsules_mm(joints_mm: np.ndarray) -> Capsules:
+    """The capsules of one frame from (35, 3) MHAD_BVH world positions in mm.
+
+    Bones shorter than MIN_BONE_LENGTH_MM (roll joints on their bone) are skipped; the head is a
+    sphere of HEAD_RADIUS_MM in the middle of Head -> Head_Site; each foot gets a heel capsule.
+    """
+    J = np.asarray(joints_mm, dtype=np.float64)
+    if J.shape != (MHAD_BVH.n_joints, 3):
+        raise ValueError(f"joints_mm must be ({MHAD_BVH.n_joints}, 3) in MHAD_BVH order, got {J.shape}")
+    if not np.all(np.isfinite(J)):
+        raise ValueError("joints_mm contains NaN/inf; the renderer needs every joint")
+    A = J[_parent]
+    B = np.concatenate([J[_child[:_N_SKELETON_BONES]], heel_points_mm(J)], axis=0)
+    # head: the segment shrinks to (its length - the diameter), at least a point, about its middle
+    mid = 0.5 * (A[_head_bone] + B[_head_bone])
+    half = max(0.5 * np.linalg.norm(B[_head_bone] - A[_head_bone]) - HEAD_RADIUS_MM, 0.0)
+    axis_h = _unit(B[_head_bone] - A[_head_bone])
+    A[_head_bone], B[_head_bone] = mid - half * axis_h, mid + half * axis_h
+    length = np.linalg.norm(B - A, axis=1)
+    keep = (length >= MIN_BONE_LENGTH_MM) | (np.arange(len(A)) == _head_bone)
+    ez = _unit(B - A)
+    ez[length < 1e-9] = (0.0, 1.0, 0.0)
+    hip_line = J[_J("LeftUpLeg")] - J[_J("RightUpLeg")]
+    shoulder_line = J[_J("LeftArm")] - J[_J("RightArm")]
+    generic = np.where(np.abs(ez[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
+    ref = np.where((_bone_ref == 1)[:, None], hip_line,
+                   np.where((_bone_ref == 2)[:, None], shoulder_line, generic))
+    ex = ref - np.sum(ref * ez, axis=1, keepdims=True) * ez
+    bad = np.linalg.norm(ex, axis=1) < 1e-6  # lateral reference parallel to the bone
+    ex[bad] = generic[bad] - np.sum(generic[bad] * ez[bad], axis=1, keepdims=True) * ez[bad]
+    ex = _unit(ex)
+    ey = np.cross(ez, ex)
+    axes = np.stack([ex, ey, ez], axis=1)
+    return Capsules(A[keep], B[keep], axes[keep], _bone_radii[keep], _bone_part[keep],
+                    _bone_joints[keep])
+
+
+def body_mesh_mm(joints_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The capsule body of one frame: vertices (V, 3) world mm, faces (T, 3), part id per face (T,).
+
+    ``joints_mm`` is (35, 3) in MHAD_BVH order; see :func:`body_capsules_mm`.
+    """
+    cap = body_capsules_mm(joints_mm)
+    local = _TPL_DIRS[None] * cap.radii_mm[:, None, :]  # (nb, V, 3)
+    verts = (cap.start_mm[:, None, :] + _TPL_END[None, :, None] * (cap.end_mm - cap.start_mm)[:, None, :]
+             + np.einsum("bvk,bkw->bvw", local, cap.axes))
+    nb, nv = verts.shape[:2]
+    faces = (_TPL_FACES[None] + nv * np.arange(nb)[:, None, None]).reshape(-1, 3)
+    face_part = np.repeat(cap.part, len(_TPL_FACES))
+    return verts.reshape(-1, 3), faces, face_part
+
+
+# ---- the room ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Room:
+    """Static background: a floor at y = 0 and (optionally) four walls, all in world mm."""
+
+    floor_half_size_mm: float = 6000.0
+    wall_distance_mm: float = 3500.0  # walls at x = ±d and z = ±d; both Kinects stand inside
+    wall_height_mm: float = 3000.0
+    walls: bool = True
+    floor: bool = True
+
+
+DEFAULT_ROOM = Room()
+
+
+def _room_mesh(room: Room) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f, d, h = room.floor_half_size_mm, room.wall_distance_mm, room.wall_height_mm
+    quads = [([-f, 0, -f], [f, 0, -f], [f, 0, f], [-f, 0, f], PART_FLOOR)] if room.floor else []
+    if room.walls:
+        for sx, sz in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            if sx:
+                c = [[sx * d, 0, -d], [sx * d, 0, d], [sx * d, h, d], [sx * d, h, -d]]
+            else:
+                c = [[-d, 0, sz * d], [d, 0, sz * d], [d, h, sz * d], [-d, h, sz * d]]
+            quads.append((*c, PART_WALL))
+    if not quads:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int16)
+    verts = np.array([q[:4] for q in quads], dtype=np.float64).reshape(-1, 3)
+    faces = np.concatenate([[[4 * i, 4 * i + 1, 4 * i + 2], [4 * i, 4 * i + 2, 4 * i + 3]]
+                            for i in range(len(quads))])
+    parts = np.repeat([q[4] for q in quads], 2).astype(np.int16)
+    return verts, faces, parts
+
+
+def _cast(verts_cam: np.ndarray, faces: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cast camera-origin rays at a camera-frame triangle mesh: (t (N,), face id (N,), -1 = miss).
+
+    ``rays`` is (N, 3) directions or (N, 6) Open3D rays (origin, direction).
+    """
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(verts_cam.astype(np.float32)),
+                        o3d.core.Tensor(faces.astype(np.uint32)))
+    if rays.shape[1] == 6:
+        r6 = np.ascontiguousarray(rays, dtype=np.float32)
+    else:
+        r6 = np.zeros((len(rays), 6), dtype=np.float32)
+        r6[:, 3:] = rays
+    hit = scene.cast_rays(o3d.core.Tensor(r6))
+    t = hit["t_hit"].numpy()
+    prim = hit["primitive_ids"].numpy().astype(np.int64)
+    prim[~np.isfinite(t)] = -1
+    return t, prim
+
+
+@functools.lru_cache(maxsize=8)
+def _background(camera: Camera, room: Room) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-Z depth (H, W) float32 mm (inf = none) and part id (H, W) of the empty room."""
+    verts, faces, parts = _room_mesh(room)
+    shape = (camera.height, camera.width)
+    if len(faces):
+        t, prim = _cast(camera.world_to_cam(verts), faces, camera.pixel_rays(distort=True).reshape(-1, 3))
+        part = np.where(prim >= 0, parts[np.maximum(prim, 0)], PART_NONE).astype(np.int16)
+    else:
+        t, part = np.full(shape, np.inf, dtype=np.float32), np.full(shape, PART_NONE, dtype=np.int16)
+    t, part = t.reshape(shape), part.reshape(shape)
+    t.setflags(write=False)
+    part.setflags(write=False)
+    return t, part
+
+
+def _to_depth(z_mm: np.ndarray, part: np.ndarray, max_range_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera Z (float, inf = none) -> (uint16 mm, 0 = no reading; part with -1 where no reading)."""
+    z_mm = np.rint(z_mm)
+    far = ~(z_mm <= max_range_mm)  # on the rounded value, so every kept depth is <= max_range_mm
+    depth = np.where(far, 0.0, z_mm).astype(np.uint16)
+    return depth, np.where(far, np.int16(PART_NONE), part)
+
+
+@functools.lru_cache(maxsize=16)
+def _background_frame(camera: Camera, room: Room, max_range_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    depth, part = _to_depth(*_background(camera, room), max_range_mm)
+    depth.setflags(write=False)
+    part.setflags(write=False)
+    return depth, part
+
+
+# Radial distortion of the Kinect models is monotonic up to r² ≈ 0.9 (image corners: r² ≈ 0.56);
+# inside it, pixel bounding boxes of projected vertices bound the projected capsules.
+_MONOTONIC_R2 = 0.8
+_BBOX_PAD_PX = 2
+_BLOCK_PX = 4  # rays are cast only in 4x4 pixel blocks touched by some capsule's bounding box
+
+
+@functools.lru_cache(maxsize=8)
+def _rays6(camera: Camera) -> np.ndarray:
+    """Open3D ray array (H*W, 6) float32: origin 0, direction (x/z, y/z, 1) per pixel."""
+    r6 = np.zeros((camera.height * camera.width, 6), dtype=np.float32)
+    r6[:, 3:] = camera.pixel_rays(distort=True).reshape(-1, 3)
+    r6.setflags(write=False)
+    return r6
+
+
+def _body_pixels(camera: Camera, verts_cam: np.ndarray, n_capsules: int):
+    """Which pixels can show the body: (window (rows, cols slices), flat pixel indices) or None."""
+    H, W = camera.height, camera.width
+    z = verts_cam[:, 2]
+    if not np.all(z > 1.0):  # partly behind the camera: cast every ray
+        return (slice(0, H), slice(0, W)), np.arange(H * W)
+    xy = verts_cam[:, :2] / z[:, None]
+    if np.max(np.sum(xy * xy, axis=1)) >= _MONOTONIC_R2:  # far off-axis: distortion folds back
+        return (slice(0, H), slice(0, W)), np.arange(H * W)
+    uv = camera.normalized_to_pixels(xy, distort=True).reshape(n_capsules, -1, 2)
+    lo = np.floor(uv.min(axis=1)).astype(int) - _BBOX_PAD_PX  # (n, 2) u, v
+    hi = np.ceil(uv.max(axis=1)).astype(int) + _BBOX_PAD_PX + 1
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, (W, H))
+    inside = np.all(hi > lo, axis=1)
+    if not inside.any():
+        return None
+    lo, hi = lo[inside], hi[inside]
+    c0, r0 = lo.min(axis=0)
+    c1, r1 = hi.max(axis=0)
+    b = _BLOCK_PX
+    blocks = np.zeros(((r1 - r0 + b - 1) // b, (c1 - c0 + b - 1) // b), dtype=bool)
+    for (u0, v0), (u1, v1) in zip(lo - (c0, r0), hi - (c0, r0), strict=True):
+        blocks[v0 // b:(v1 - 1) // b + 1, u0 // b:(u1 - 1) // b + 1] = True
+    mask = np.repeat(np.repeat(blocks, b, axis=0), b, axis=1)[:r1 - r0, :c1 - c0]
+    rr, cc = np.nonzero(mask)
+    return (slice(r0, r1), slice(c0, c1)), (rr + r0) * W + (cc + c0)
+
+
+def _render(camera: Camera, joints_mm: np.ndarray, max_range_mm: float, room: Room):
+    """(depth, part, window): window = image slices outside which the frame is the empty room."""
+    bg_depth, bg_part = _background_frame(camera, room, float(max_range_mm))
+    depth, part = bg_depth.copy(), bg_part.copy()
+    verts, faces, face_part = body_mesh_mm(joints_mm)
+    vc = camera.world_to_cam(verts)
+    found = _body_pixels(camera, vc, len(faces) // len(_TPL_FACES))
+    if found is None:
+        return depth, part, None
+    window, sel = found
+    t, prim = _cast(vc, faces, _rays6(camera)[sel])
+    z_bg = _background(camera, room)[0].reshape(-1)[sel]
+    front = (prim >= 0) & (t < z_bg)
+    sel, t, prim = sel[front], t[front], prim[front]
+    flat_depth, flat_part = depth.reshape(-1), part.reshape(-1)
+    flat_depth[sel], flat_part[sel] = _to_depth(t, face_part[prim], max_range_mm)
+    return depth, part, window
+
+
+def render_frame(camera: Camera, joints_mm: np.ndarray, *, max_range_mm: float = 8000.0,
+                 room: Room = DEFAULT_ROOM) -> tuple[np.ndarray, np.ndarray]:
+    """Render one frame: (depth_mm uint16 (H, W), part_id int16 (H, W)).
+
+    ``joints_mm`` (35, 3) world mm in MHAD_BVH order. Depth is the camera Z of the first surface
+    hit, rounded to mm; 0 (and part -1) where nothing is hit or the hit is beyond ``max_range_mm``.
+    """
+    depth, part, _ = _render(camera, joints_mm, max_range_mm, room)
+    return depth, part
+
+
+# ---- colour --------------------------------------------------------------------------------------
+_PART_RGB = np.array([
+    (150, 150, 150),  # floor (checker modulates it)
+    (120, 130, 145),  # wall
+    (200, 170, 60),   # torso
+    (210, 150, 120),  # neck
+    (230, 190, 160),  # head
+    (220, 60, 50), (240, 110, 70), (250, 160, 110),    # right arm: reds
+    (50, 90, 220), (70, 150, 240), (120, 200, 250),    # left arm: blues
+    (160, 40, 40), (200, 80, 40), (230, 120, 60),      # right leg: dark reds
+    (40, 60, 160), (50, 120, 190), (90, 170, 210),     # left leg: dark blues
+], dtype=np.float64)
+assert len(_PART_RGB) == len(PART_NAMES)
+_CHECKER_DARK, _EDGE_DARK = 0.7, 0.55
+_N_SHADES = 64
+# brightness by depth: 1 up to 1.5 m, falling linearly to 0.35 at 5.4 m; quantised to _N_SHADES
+_SHADE_OF_LEVEL = np.linspace(0.35, 1.0, _N_SHADES)
+_LEVEL_OF_DEPTH = np.rint((np.clip(1.25 - np.arange(65536) / 6000.0, 0.35, 1.0) - 0.35)
+                          / 0.65 * (_N_SHADES - 1)).astype(np.intp)
+# colour table indexed by (colour class, edge flag, shade level); class 0 = nothing (black),
+# 1..len(PART_NAMES) = part + 1, and one more class for the dark floor squares
+_CLASS_RGB = np.concatenate([[[0, 0, 0]], _PART_RGB, [_PART_RGB[PART_FLOOR] * _CHECKER_DARK]])
+_EDGE_FACTOR = np.array([1.0, _EDGE_DARK])
+_LUT = np.clip(np.rint(_CLASS_RGB[:, None, None, :] * _EDGE_FACTOR[None, :, None, None]
+                       * _SHADE_OF_LEVEL[None, None, :, None]), 0, 255).astype(np.uint8)
+_OFF_BODY_CLASSES = [0, PART_FLOOR + 1, PART_WALL + 1, len(_CLASS_RGB) - 1]
+_LUT[_OFF_BODY_CLASSES, 1] = _LUT[_OFF_BODY_CLASSES, 0]  # only body-part boundaries are darkened
+_LUT_FLAT = _LUT.reshape(-1, 3)
+
+
+@functools.lru_cache(maxsize=8)
+def _floor_dark(camera: Camera) -> np.ndarray:
+    """Per pixel, whether its ray meets the floor y = 0 in a dark 500 mm world square."""
+    rays_world = camera.directions_to_world(camera.pixel_rays(distort=True))
+    c = camera.centre_world_mm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -c[1] / rays_world[..., 1]
+        X = c + s[..., None] * rays_world
+        checker = (np.floor(X[..., 0] / 500.0) + np.floor(X[..., 2] / 500.0)) % 2
+    dark = checker == 0
+    dark.setflags(write=False)
+    return dark
+
+
+def _colorize(part_id: np.ndarray, depth_mm: np.ndarray, floor_dark: np.ndarray | None) -> np.ndarray:
+    part = np.asarray(part_id).astype(np.intp)
+    cls = np.clip(part + 1, 0, len(PART_NAMES))
+    if floor_dark is not None:
+        cls[(part == PART_FLOOR) & floor_dark] = len(PART_NAMES) + 1
+    edge = np.zeros(part.shape, dtype=np.intp)  # a pixel differing from its left or upper neighbour
+    edge[:, 1:] |= part[:, 1:] != part[:, :-1]
+    edge[1:, :] |= part[1:, :] != part[:-1, :]
+    level = _LEVEL_OF_DEPTH[np.asarray(depth_mm, dtype=np.uint16)]
+    return _LUT_FLAT[(cls * 2 + edge) * _N_SHADES + level]
+
+
+def colorize(part_id: np.ndarray, depth_mm: np.ndarray, camera: Camera | None = None) -> np.ndarray:
+    """An RGB uint8 (H, W, 3) picture of a rendered frame, for viewing and overlays.
+
+    Right limbs are red/orange, left limbs blue, the torso ochre, the head skin-toned; brightness
+    falls with depth and body-part boundaries are darkened so limbs stay distinct. With ``camera``
+    the floor gets a 500 mm world checkerboard. Pixels showing nothing (part -1) are black.
+    """
+    return _colorize(part_id, depth_mm, None if camera is None else _floor_dark(camera))
+
+
+@functools.lru_cache(maxsize=16)
+def _background_rgb(camera: Camera, room: Room, max_range_mm: float) -> np.ndarray:
+    rgb = colorize(*_background_frame(camera, room, max_range_mm)[::-1], camera)
+    rgb.setflags(write=False)
+    return rgb
+
+
+def render_sequence(camera: Camera, joints_mm: np.ndarray, *, max_range_mm: float = 8000.0,
+                    room: Room = DEFAULT_ROOM) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Render frames lazily: yields (depth_mm uint16 (H, W), rgb uint8 (H, W, 3), part_id int16).
+
+    ``joints_mm`` (F, 35, 3) world mm. The room is cast once per camera and reused.
+    """
+    J = np.asarray(joints_mm, dtype=np.float64)
+    if J.ndim != 3 or J.shape[1:] != (MHAD_BVH.n_joints, 3):
+        raise ValueError(f"joints_mm must be (F, {MHAD_BVH.n_joints}, 3), got {J.shape}")
+    max_range_mm = float(max_range_mm)
+    for frame in J:
+        depth, part, window = _render(camera, frame, max_range_mm, room)
+        rgb = _background_rgb(camera, room, max_range_mm).copy()
+        if window is not None:  # recolour the body window; edge flags look 1 px up and left
+            rows, cols = window
+            r0, c0 = max(rows.start - 1, 0), max(cols.start - 1, 0)
+            ext = (slice(r0, rows.stop), slice(c0, cols.stop))
+            rgb[window] = _colorize(part[ext], depth[ext], _floor_dark(camera)[ext])[
+                rows.start - r0:, cols.start - c0:]
+        yield depth, rgb, part

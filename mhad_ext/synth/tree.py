@@ -1,0 +1,313 @@
+"""A small **synthetic** raw tree in exactly the Berkeley MHAD layout: the embedded default input.
+
+Real MHAD is licence-gated and cannot be downloaded here or in CI, so ``make mhad-extended``
+without ``MHAD_ROOT`` builds from this simulated tree. Everything in it is simulated (procedural
+motion, a ray-cast capsule body, simulated OpenPose output); ``SYNTHETIC.md`` inside the tree says
+what and how, and ``synthetic.json`` records every parameter. The same readers read it as a real
+copy. Extra folders not in real MHAD: ``OpenPose/`` (simulated ``--write_json`` output, one
+folder per Kinect sequence) and ``Truth/`` (ground truth of every simulated corruption, ``.npz``).
+
+The tree is written into a temporary folder and renamed into place when complete, so a killed
+generation never leaves a tree that looks whole. ``ensure_synthetic_tree`` caches it, keyed by
+its parameters and the generator version.
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import ConfigError
+
+GENERATOR_VERSION = "1"
+MOCAP_FPS = 480.0
+KINECTS = ("K01", "K02")
+#: synthetic action number (1-based) -> procedural motion; NOT the semantics of MHAD's A01..A11
+ACTION_MOTIONS = ("t_pose", "walk_in_place", "wave_right_hand", "jumping_jacks", "bend", "punch")
+DEFAULTS = {
+    "subjects": 2, "actions": 3, "repetitions": 1, "seed": 0,
+    "seconds": 2.5,            # motion length per sequence
+    "kinect_fps": 30.0,        # nominal Kinect rate; frame times get jitter_ms of jitter
+    "kinect_jitter_ms": 1.0,
+    "calib_error_deg": 0.0,    # rotation error of the *written* extrinsics (rendering is exact)
+    "calib_error_mm": 0.0,     # translation error of the written extrinsics
+    "workers": 2,              # processes used to generate (not part of the cache key)
+}
+_NOT_IN_KEY = ("workers",)
+
+
+def synthetic_params(params: dict | None) -> dict:
+    """``params`` merged over :data:`DEFAULTS`, checked."""
+    params = dict(params or {})
+    unknown = set(params) - set(DEFAULTS)
+    if unknown:
+        raise ConfigError(f"unknown synthetic parameter(s) {sorted(unknown)}; known: "
+                          f"{', '.join(DEFAULTS)}", fix="correct [synthetic] in the pipeline TOML")
+    p = {**DEFAULTS, **params}
+    for k in ("subjects", "actions", "repetitions"):
+        if not isinstance(p[k], int) or p[k] < 1:
+            raise ConfigError(f"synthetic.{k} must be a positive integer, got {p[k]!r}")
+    if p["subjects"] > 99 or p["repetitions"] > 99:
+        raise ConfigError("synthetic subjects and repetitions must be at most 99")
+    if p["actions"] > len(ACTION_MOTIONS):
+        raise ConfigError(f"synthetic.actions is at most {len(ACTION_MOTIONS)} (one per motion: "
+                          f"{', '.join(ACTION_MOTIONS)})")
+    if not p["seconds"] >= 0.5:
+        raise ConfigError("synthetic.seconds must be at least 0.5")
+    return p
+
+
+def tree_key(params: dict) -> str:
+    p = {k: v for k, v in synthetic_params(params).items() if k not in _NOT_IN_KEY}
+    blob = json.dumps({"generator": GENERATOR_VERSION, "params": p}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """``$MHAD_EXT_CACHE``, else ``$XDG_CACHE_HOME/mhad_ext``, else ``~/.cache/mhad_ext``."""
+    if os.environ.get("MHAD_EXT_CACHE"):
+        return Path(os.environ["MHAD_EXT_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "mhad_ext"
+
+
+def synthetic_tree_path(params: dict | None) -> Path:
+    return cache_root() / "synthetic" / f"mhad-synth-{tree_key(params or {})}"
+
+
+def ensure_synthetic_tree(params: dict | None, log=print) -> Path:
+    """The cached synthetic tree for ``params``, generated first if absent."""
+    path = synthetic_tree_path(params)
+    if (path / "synthetic.json").is_file():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / f".{path.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)       # another process may be generating it now
+        if not (path / "synthetic.json").is_file():
+            log(f"generating the synthetic MHAD tree (simulated data) into {path}")
+            generate_tree(path, params, log=log)
+    return path
+
+
+# --- generation ----------------------------------------------------------------------------
+def _seq_name(kind: str, s: int, a: int, r: int, kin: str | None = None) -> str:
+    k = f"kin{kin[1:]}_" if kin else ""
+    return f"{kind}_{k}s{s:02d}_a{a:02d}_r{r:02d}"
+
+
+def _subject_skeleton(seed: int, subject: int):
+    from .skeleton import mhad_bvh_skeleton
+
+    rng = np.random.default_rng([seed, subject, 0xB0D1])
+    height_mm = float(np.clip(rng.normal(1720.0, 70.0), 1550.0, 1900.0))
+    return mhad_bvh_skeleton(height_mm=height_mm, rng=rng), height_mm
+
+
+def _perturbed_extrinsics(Rw, Tw, deg: float, mm: float, rng):
+    """Rw, Tw with a rotation of ``deg`` about a random axis and a shift of ``mm`` (world)."""
+    from scipy.spatial.transform import Rotation
+
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    dR = Rotation.from_rotvec(np.radians(deg) * axis).as_matrix()
+    shift = rng.normal(size=3)
+    shift *= mm / np.linalg.norm(shift)
+    # X_cam = Rw·(dR·X + shift) + Tw: the written calibration believes the world moved
+    return Rw @ dR, Tw + Rw @ shift
+
+
+def _write_calibration(root: Path, p: dict) -> dict:
+    from ..io.mhad_raw import KINECT_CALIBRATION, write_extrinsics, write_intrinsics
+
+    cal = root / "Calibration"
+    cal.mkdir(parents=True)
+    written = {}
+    rng = np.random.default_rng([p["seed"], 0xCA1])
+    for kin in KINECTS:
+        c = KINECT_CALIBRATION[kin]
+        Rw, Tw = np.array(c["Rw"]), np.array(c["Tw_mm"])
+        if p["calib_error_deg"] or p["calib_error_mm"]:
+            Rw, Tw = _perturbed_extrinsics(Rw, Tw, p["calib_error_deg"], p["calib_error_mm"], rng)
+        write_extrinsics(cal / f"RwTw_k{kin[1:]}.txt", Rw, Tw)
+        write_intrinsics(cal / f"camcfg_k{kin[1:]}.yml", c["K"], c["dist"])
+        written[kin] = {"Rw": Rw.tolist(), "Tw_mm": Tw.tolist()}
+    return written
+
+
+def _write_sequence(job) -> dict:
+    """Write every file of one sequence (mocap, both Kinects, OpenPose, truth); returns counts."""
+    from ..io.bvh import forward_kinematics_transforms, write_bvh
+    from ..io.mhad_raw import write_optical_mocap
+    from ..io.netpbm import write_pgm, write_ppm
+    from .camera import kinect_camera
+    from .markers import occlude_markers, place_markers
+    from .motion import make_motion
+    from .openpose_sim import SimParams, body25_from_mhad_bvh, simulate_keypoints, write_openpose_json
+    from .render import render_sequence
+
+    root, p, s, a, r = job
+    root = Path(root)
+    ss = np.random.SeedSequence([p["seed"], s, a, r])
+    rng_motion, rng_markers, rng_clock, *rng_kin = [np.random.default_rng(c)
+                                                    for c in ss.spawn(3 + len(KINECTS))]
+    skeleton, _ = _subject_skeleton(p["seed"], s)
+    motion = make_motion(ACTION_MOTIONS[a - 1], skeleton, p["seconds"], MOCAP_FPS, rng_motion)
+    write_bvh(root / "Mocap" / "SkeletalData" / f"{_seq_name('skl', s, a, r)}.bvh", skeleton,
+              motion, 1.0 / MOCAP_FPS)
+    joints_mm, _ = forward_kinematics_transforms(skeleton, motion, scale_to_mm=10.0)
+    n_mocap = joints_mm.shape[0]
+    markers = place_markers(skeleton, motion, rng_markers)
+    markers, marker_mask = occlude_markers(markers, rng_markers)
+    t0_s = 100.0 + 60.0 * (s * 11 + a) + 3.0 * r + rng_clock.uniform(0, 1)
+    mocap_time_s = t0_s + np.arange(n_mocap) / MOCAP_FPS
+    write_optical_mocap(root / "Mocap" / "OpticalData" / f"{_seq_name('moc', s, a, r)}.txt",
+                        markers, np.arange(n_mocap), mocap_time_s, mask=marker_mask)
+    counts = {"mocap_frames": n_mocap}
+    for kin, rng in zip(KINECTS, rng_kin):
+        start_s = rng.uniform(0.01, 0.06)
+        n_kin = int((p["seconds"] - start_s - 0.02) * p["kinect_fps"])
+        kin_time_s = (t0_s + start_s + np.arange(n_kin) / p["kinect_fps"]
+                      + rng.normal(0, p["kinect_jitter_ms"] / 1000.0, n_kin))
+        kin_time_s = np.maximum.accumulate(kin_time_s)
+        mocap_frame = np.clip(np.rint((kin_time_s - t0_s) * MOCAP_FPS), 0, n_mocap - 1).astype(int)
+        name = _seq_name("corr_moc", s, a, r, kin)
+        corr = np.stack([np.arange(n_kin), mocap_frame, mocap_frame], 1)
+        np.savetxt(root / "Kinect" / "Correspondences" / f"{name}.txt", corr, fmt="%d")
+        stamps = root / "Kinect" / "Time_stamps" / f"{_seq_name('time_stamps', s, a, r, kin)}.txt"
+        if kin == "K01":   # the three-column variant: frame, seconds, microseconds
+            sec = np.floor(kin_time_s)
+            usec = np.rint((kin_time_s - sec) * 1e6)
+            np.savetxt(stamps, np.stack([np.arange(n_kin), sec, usec], 1), fmt="%d")
+        else:              # the two-column variant: frame, seconds
+            np.savetxt(stamps, np.stack([np.arange(n_kin), kin_time_s], 1), fmt=["%d", "%.6f"])
+        camera = kinect_camera(kin)    # rendering always uses the true calibration
+        frames_dir = root / "Kinect" / f"Kin{kin[1:]}" / f"S{s:02d}" / f"A{a:02d}" / f"R{r:02d}"
+        frames_dir.mkdir(parents=True)
+        stem = _seq_name("kin", s, a, r)[4:]
+        kin_joints = joints_mm[mocap_frame]
+        depths = []
+        for i, (depth, rgb, _) in enumerate(render_sequence(camera, kin_joints)):
+            write_pgm(frames_dir / f"kin_k{kin[1:]}_{stem}_depth_{i:05d}.pgm", depth)
+            write_ppm(frames_dir / f"kin_k{kin[1:]}_{stem}_color_{i:05d}.ppm", rgb)
+            depths.append(depth)
+        people, truth = simulate_keypoints(camera, kin_joints, depths, SimParams(),
+                                           seed=int(rng.integers(2**31)))
+        op_dir = root / "OpenPose" / f"Kin{kin[1:]}" / f"S{s:02d}" / f"A{a:02d}" / f"R{r:02d}"
+        op_dir.mkdir(parents=True)
+        for i, frame_people in enumerate(people):
+            write_openpose_json(op_dir, f"kin_k{kin[1:]}_{stem}_color", i, frame_people,
+                                fsync=False)
+        truth_dir = root / "Truth"
+        np.savez_compressed(
+            truth_dir / f"truth_kin{kin[1:]}_{stem}.npz", mocap_frame=mocap_frame,
+            kinect_time_s=kin_time_s, joints_world_mm=kin_joints,
+            body25_world_mm=body25_from_mhad_bvh(kin_joints),
+            **{k: getattr(truth, k) for k in ("uv_true_px", "z_true_mm", "depth_at_true_mm",
+                                              "subject_index", "in_view", "hidden", "jittered",
+                                              "outlier", "swapped", "missing", "n_spurious")})
+        counts[f"{kin}_frames"] = n_kin
+        counts[f"{kin}_jittered"] = int(truth.jittered.sum())
+        counts[f"{kin}_hidden"] = int(truth.hidden.sum())
+    return {"id": f"S{s:02d}_A{a:02d}_R{r:02d}", **counts}
+
+
+def generate_tree(out: Path, params: dict | None = None, log=print) -> Path:
+    """Write the synthetic tree to ``out`` (which must not exist or be empty)."""
+    out = Path(out)
+    p = synthetic_params(params)
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError("the output folder exists and is not empty", path=out,
+                          fix="choose a new folder for --out (nothing is overwritten)")
+    t_start = time.perf_counter()
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        calibration = _write_calibration(tmp, p)
+        for sub in ("Mocap/SkeletalData", "Mocap/OpticalData", "Kinect/Correspondences",
+                    "Kinect/Time_stamps", "Truth"):
+            (tmp / sub).mkdir(parents=True)
+        jobs = [(str(tmp), p, s, a, r) for s in range(1, p["subjects"] + 1)
+                for a in range(1, p["actions"] + 1) for r in range(1, p["repetitions"] + 1)]
+        if p["workers"] > 1 and len(jobs) > 1:
+            with ProcessPoolExecutor(min(p["workers"], len(jobs)),
+                                     mp_context=get_context("spawn")) as pool:
+                sequences = list(pool.map(_write_sequence, jobs))
+        else:
+            sequences = [_write_sequence(j) for j in jobs]
+        seconds = time.perf_counter() - t_start
+        _write_readme(tmp, p, sequences, calibration)
+        meta = {"generator_version": GENERATOR_VERSION, "mhad_ext_version": __version__,
+                "key": tree_key(p), "params": p, "calibration_written": calibration,
+                "sequences": sequences, "generation_seconds": round(seconds, 2)}
+        (tmp / "synthetic.json").write_text(json.dumps(meta, indent=1) + "\n")
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log(f"synthetic tree: {len(sequences)} sequences in {seconds:.1f} s")
+    return out
+
+
+def _write_readme(root: Path, p: dict, sequences: list[dict], calibration: dict) -> None:
+    from .openpose_sim import SimParams
+
+    sim = SimParams()
+    sim_lines = "\n".join(f"| `{k}` | {getattr(sim, k)} |" for k in sim.__dataclass_fields__)
+    motions = "\n".join(f"| A{i + 1:02d} | `{m}` |" for i, m in enumerate(ACTION_MOTIONS[:p["actions"]]))
+    n_frames = sum(s["K01_frames"] + s["K02_frames"] for s in sequences)
+    text = f"""# SYNTHETIC MHAD-format tree (simulated data, not Berkeley MHAD)
+
+Written by `mhad_ext synth` (generator version {GENERATOR_VERSION}, mhad_ext {__version__}).
+Nothing here was recorded: it is simulated so that mhad_ext can be built and tested without the
+licence-gated MHAD download. It follows the real layout (FORMATS.md §1) so the same readers read it.
+
+Parameters: `{json.dumps(p, sort_keys=True)}`
+
+## What was simulated, and how
+
+- **Subjects**: {p['subjects']} skeletons with the MHAD BVH hierarchy and joint names (30 joints
+  with channels + 5 End Sites), heights drawn around 1.72 m, T-pose rest, facing Kinect K01.
+- **Motion**: procedural, {p['seconds']} s per sequence at {MOCAP_FPS:g} Hz, written as
+  `Mocap/SkeletalData/skl_*.bvh` in centimetres. Synthetic action numbers mean:
+
+| action | motion |
+|---|---|
+{motions}
+
+- **Optical markers**: 43 markers rigidly attached to the segments, with runs of occlusion
+  written as exactly `0 0 0` (`Mocap/OpticalData/moc_*.txt`, time column on the mocap clock).
+- **Kinect K01 and K02**: the published calibrations (FORMATS.md §1). Frame times at about
+  {p['kinect_fps']:g} Hz on the mocap clock with {p['kinect_jitter_ms']} ms jitter; K01 time stamps
+  use the three-column variant (frame, s, µs), K02 the two-column one. Correspondence column 2
+  is the nearest mocap frame; column 1, whose meaning in real MHAD is unknown, repeats it.
+- **Depth and colour**: a capsule body (per-bone radii, a head sphere, heels) in a room with a
+  floor (y = 0) and walls, ray cast with Open3D at 640x480 through the distorted K. Depth `.pgm`
+  is camera Z in mm (0 = no reading); colour `.ppm` shades body parts distinctly (right limbs
+  red, left limbs blue). {n_frames} frames in all.
+- **Written calibration**: rotation error {p['calib_error_deg']}°, translation error
+  {p['calib_error_mm']} mm relative to the calibration used for rendering.
+- **Simulated OpenPose** (`OpenPose/KinNN/SXX/AYY/RZZ/*_keypoints.json`, the real `--write_json`
+  format, BODY_25): the true keypoints projected into each camera, then corrupted:
+
+| parameter | value |
+|---|---|
+{sim_lines}
+
+- **Ground truth** of every corruption: `Truth/truth_kinNN_sXX_aYY_rZZ.npz` (mocap frame per
+  Kinect frame, true 3D joints, true BODY_25 pixels, hidden / jittered / swapped / outlier /
+  missing flags, the subject's index among the people of each frame).
+"""
+    (root / "SYNTHETIC.md").write_text(text)

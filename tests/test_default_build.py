@@ -1,0 +1,43 @@
+"""The default build (`make mhad-extended` without MHAD_ROOT) reproduces the committed manifest."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mhad_ext.cli import main
+from mhad_ext.dataset import open_dataset
+from mhad_ext.pipeline.config import load_pipeline
+from mhad_ext.shards.manifest import compare_manifests
+from mhad_ext.skeletons import MHAD_BVH
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_default_build_matches_committed_manifest(tmp_path, capsys):
+    config = load_pipeline()
+    assert main(["build", "--out", str(tmp_path), "--no-progress"]) == 0
+    version_dir = tmp_path / config.dataset / config.version
+    built = json.loads((version_dir / "manifest.json").read_text())
+    committed = REPO / "manifests" / f"{config.dataset}-{config.version}.json"
+    expected = json.loads(committed.read_text())
+    assert compare_manifests(built, expected) == []
+    # the comparison is not vacuous: a changed parameter or array would be caught
+    assert sum(len(i["sequences"]) for i in expected["stages"].values()) >= 6
+    tampered = json.loads(json.dumps(expected))
+    row = next(iter(tampered["stages"]["mocap"]["sequences"].values()))
+    row["content_hash"] = "0" * 64
+    row["stats"]["positions"]["mean"] += 1.0
+    assert compare_manifests(built, tampered, exact=True)
+    assert compare_manifests(built, tampered, exact=False)
+    ds = open_dataset(version_dir)
+    seq = ds["S01_A02_R01"]
+    assert seq.joint_names == MHAD_BVH.joint_names and seq.units == "mm" and seq.fps == 480.0
+    assert seq.positions.shape == (1200, 35, 3) and seq.mask.all()
+    # feet on the floor, head up: the world frame is Y up in mm
+    assert -30 < seq.positions[:, MHAD_BVH.index("LeftToeBase_Site"), 1].min() < 60
+    assert 1400 < seq.positions[:, MHAD_BVH.index("Head_Site"), 1].mean() < 2000
+    capsys.readouterr()
+    assert main(["info", str(version_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "mhad_extended 0.1.0" in text and "6 sequences" in text and "480 Hz" in text
+    assert main(["validate", str(tmp_path)]) == 0

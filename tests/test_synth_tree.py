@@ -1,0 +1,102 @@
+"""The synthetic MHAD-format tree: the readers read it like real MHAD, and it is consistent."""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mhad_ext.errors import ConfigError
+from mhad_ext.io.bvh import forward_kinematics, read_bvh
+from mhad_ext.io.mhad_raw import (check_raw, discover, read_correspondences, read_extrinsics,
+                                  read_intrinsics, read_optical_mocap, read_timestamps)
+from mhad_ext.io.netpbm import read_pgm, read_ppm
+from mhad_ext.io.openpose_json import read_openpose_folder
+from mhad_ext.pipeline.config import load_pipeline
+from mhad_ext.skeletons import MHAD_BVH
+from mhad_ext.synth.camera import Camera
+from mhad_ext.synth.render import joint_radius_mm
+from mhad_ext.synth.tree import ensure_synthetic_tree, generate_tree, synthetic_tree_path
+
+
+@pytest.fixture(scope="session")
+def tree() -> Path:
+    """The default pipeline's synthetic tree (generated once, cached like `make mhad-extended`)."""
+    return ensure_synthetic_tree(load_pipeline().synthetic, log=lambda *a: None)
+
+
+def test_layout_is_read_like_real_mhad(tree):
+    layout = discover(tree)
+    ids = [k.id for k in layout.sequences]
+    assert ids == [f"S0{s}_A0{a}_R01" for s in (1, 2) for a in (1, 2, 3)]
+    assert layout.kinects == ("K01", "K02")
+    assert layout.missing() == {}
+    report = check_raw(tree)
+    assert report.n_sequences_complete == 6 and not report.problems
+    meta = json.loads((tree / "synthetic.json").read_text())
+    assert "SYNTHETIC" in (tree / "SYNTHETIC.md").read_text().splitlines()[0]
+    key = layout.sequences[1]
+    motion = read_bvh(layout.bvh(key))
+    assert motion.skeleton.names == MHAD_BVH.joint_names and motion.fps == pytest.approx(480)
+    assert motion.n_frames == meta["sequences"][1]["mocap_frames"] == 1200
+    opt = read_optical_mocap(layout.optical(key))
+    assert opt.markers_mm.shape == (1200, 43, 3) and 0 < (~opt.mask).mean() < 0.1
+    for kin in ("K01", "K02"):
+        n = meta["sequences"][1][f"{kin}_frames"]
+        assert len(layout.depth_frames(key, kin)) == len(layout.color_frames(key, kin)) == n
+        idx, t = read_timestamps(layout.timestamps(key, kin))
+        corr = read_correspondences(layout.correspondences(key, kin), n_mocap_frames=1200)
+        assert len(idx) == len(corr.mocap_frame) == n
+        # time stamps and correspondences agree: the mocap frame is the nearest in time
+        np.testing.assert_array_less(np.abs(opt.time_s[corr.mocap_frame] - t), 0.5 / 480 + 1e-6)
+        ops = read_openpose_folder(tree / "OpenPose" / f"Kin{kin[1:]}" / "S01" / "A02" / "R01",
+                                   n_frames=n)
+        assert len(ops.people) == n and not ops.missing_frames
+        assert sum(len(p) >= 1 for p in ops.people) >= 0.9 * n   # the subject is mostly detected
+        assert read_ppm(layout.color_frames(key, kin)[0]).shape == (480, 640, 3)
+
+
+def test_bvh_joints_project_onto_the_rendered_body(tree):
+    """At least 95 % of unoccluded joints land on the body in the K01 depth image."""
+    layout = discover(tree)
+    rw, intr = layout.calibration("K01")
+    Rw, Tw = read_extrinsics(rw)
+    cal = read_intrinsics(intr)
+    cam = Camera(K=cal.K, dist=cal.dist, R_world_to_cam=Rw, t_world_to_cam_mm=Tw)
+    radius = joint_radius_mm()
+    on_body = tested = 0
+    for key in layout.sequences:
+        motion = read_bvh(layout.bvh(key))
+        joints = forward_kinematics(motion.skeleton, motion.frames, scale_to_mm=10.0)
+        corr = read_correspondences(layout.correspondences(key, "K01"))
+        for f, path in list(enumerate(layout.depth_frames(key, "K01")))[::5]:
+            depth = read_pgm(path).astype(float)
+            uv, z = cam.project(joints[corr.mocap_frame[f]])
+            px = np.rint(uv).astype(int)
+            inside = (px[:, 0] >= 0) & (px[:, 0] < 640) & (px[:, 1] >= 0) & (px[:, 1] < 480)
+            d = np.zeros(len(z))
+            d[inside] = depth[px[inside, 1], px[inside, 0]]
+            unoccluded = inside & (d > 0) & (d > z - radius - 40.0)
+            tested += unoccluded.sum()
+            on_body += (unoccluded & (np.abs(d - z) <= radius + 30.0)).sum()
+    assert tested > 500
+    assert on_body / tested >= 0.95, on_body / tested
+
+
+def test_generation_is_deterministic_and_never_overwrites(tmp_path):
+    params = {"subjects": 1, "actions": 1, "seconds": 0.5, "seed": 3, "workers": 1}
+    a, b = generate_tree(tmp_path / "a", params, log=lambda *x: None), \
+        generate_tree(tmp_path / "b", params, log=lambda *x: None)
+
+    def digest(root):
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "synthetic.json"}
+
+    da, db = digest(a), digest(b)
+    assert da == db and len(da) > 40
+    with pytest.raises(ConfigError, match="not empty"):
+        generate_tree(tmp_path / "a", params)
+    with pytest.raises(ConfigError, match="unknown synthetic parameter"):
+        synthetic_tree_path({"subject": 2})
