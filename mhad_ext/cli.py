@@ -163,7 +163,7 @@ def _print_summary(summaries) -> int:
     fails = [(s.stage, f) for s in summaries for f in s.failures]
     if fails:
         print(f"{len(fails)} sequence(s) failed:")
-        for stage, (seq_id, path, reason) in fails:
+        for stage, (seq_id, _path, reason) in fails:
             first = reason.splitlines()[0]
             print(f"  {stage} {seq_id}: {first}")
         print("fix the inputs named above and re-run the same command: only these are retried")
@@ -248,7 +248,7 @@ def cmd_info(args) -> int:
         d = man.data
         print(f"written by mhad_ext {d.get('mhad_ext_version')}, shard format "
               f"{d.get('format_version')}")
-        print(f"stages     " + ", ".join(f"{s} ({sum(r.get('status') == 'ok' for r in man.rows(s).values())} ok)"
+        print("stages     " + ", ".join(f"{s} ({sum(r.get('status') == 'ok' for r in man.rows(s).values())} ok)"
                                          for s in d["stages"]))
         notes = d.get("release_notes", {}).get(ds.version)
         if notes:
@@ -263,7 +263,7 @@ def cmd_info(args) -> int:
         print(f"joints     {first.n_joints}: " + ", ".join(
             f"{n}<-{first.joint_names[p] if p >= 0 else 'root'}"
             for n, p in zip(first.joint_names, first.parents)))
-        print(f"fields     " + ", ".join(f"{k} {v.dtype}{list(v.shape[1:])}"
+        print("fields     " + ", ".join(f"{k} {v.dtype}{list(v.shape[1:])}"
                                          for k, v in first.arrays.items()))
         print(f"params     {first.params}")
         print("fingerprints")

@@ -1,7 +1,6 @@
 """The pipeline engine: resumability, staleness, validation, failures, executors."""
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -214,3 +213,20 @@ def test_dry_run_prints_reasons_and_writes_nothing(toy, capsys):
     assert "toy_source: 2 sequences: 2 missing" in text
     assert "would run seq01: not built yet" in text
     assert not (out / "toy" / "1.2.3" / "manifest.json").exists()
+
+
+def test_scheduler_address_runs_on_an_existing_cluster(toy, tmp_path):
+    """--scheduler tcp://HOST:PORT: the tasks run on a cluster the build did not start."""
+    from dask.distributed import LocalCluster
+
+    pipe, raw, out = toy
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        b = Build(load_pipeline(pipe), out, raw)
+        b.make_plan()
+        with executor("dask", 1, cluster.scheduler_address) as submit:
+            summ = {s.stage: s for s in b.run(submit, progress=False)}
+        assert [summ[s].done for s in summ] == [6, 6, 6]
+    ref = tmp_path / "ref"
+    build(pipe, raw, ref)
+    assert_same_arrays(arrays_of(out), arrays_of(ref))

@@ -9,7 +9,9 @@ import pytest
 
 from mhad_ext.errors import InputError
 from mhad_ext.io.openpose_json import (
-    parse_frame_number, read_openpose_folder, read_openpose_json,
+    parse_frame_number,
+    read_openpose_folder,
+    read_openpose_json,
 )
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -12,7 +12,7 @@ from mhad_ext.dataset import open_dataset
 from mhad_ext.errors import FormatVersionError, ShardError
 from mhad_ext.sequence import Sequence
 from mhad_ext.shards.manifest import Manifest
-from mhad_ext.shards.store import (content_hash, read_sequence, validate_shard, write_shard)
+from mhad_ext.shards.store import content_hash, read_sequence, validate_shard, write_shard
 from mhad_ext.skeletons import MHAD16
 
 

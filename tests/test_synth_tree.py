@@ -10,8 +10,15 @@ import pytest
 
 from mhad_ext.errors import ConfigError
 from mhad_ext.io.bvh import forward_kinematics, read_bvh
-from mhad_ext.io.mhad_raw import (check_raw, discover, read_correspondences, read_extrinsics,
-                                  read_intrinsics, read_optical_mocap, read_timestamps)
+from mhad_ext.io.mhad_raw import (
+    check_raw,
+    discover,
+    read_correspondences,
+    read_extrinsics,
+    read_intrinsics,
+    read_optical_mocap,
+    read_timestamps,
+)
 from mhad_ext.io.netpbm import read_pgm, read_ppm
 from mhad_ext.io.openpose_json import read_openpose_folder
 from mhad_ext.pipeline.config import load_pipeline

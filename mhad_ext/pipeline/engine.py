@@ -21,8 +21,14 @@ from tqdm import tqdm
 
 from ..errors import ConfigError
 from ..shards.manifest import Manifest
-from ..shards.store import (array_stats, content_hash, file_sha256, read_fingerprint,
-                            read_sequence, validate_shard)
+from ..shards.store import (
+    array_stats,
+    content_hash,
+    file_sha256,
+    read_fingerprint,
+    read_sequence,
+    validate_shard,
+)
 from .config import PipelineConfig
 from .fingerprint import RawHashCache, fingerprint, provenance
 from .stage import RawInput, get_stage

@@ -8,7 +8,9 @@ what a real D-Mocap pipeline reads when a 2D keypoint misses the silhouette.
 Depth is the camera **Z** coordinate in mm (what a Kinect reports), not the ray length; 0 means
 no reading. ``part_id`` labels what each pixel shows (:data:`PART_NAMES`, -1 = nothing).
 Ray casting uses Open3D's embree-backed ``RaycastingScene``; the static room is cast once per
-camera and cached, and each frame only casts the rays inside the body's bounding box.
+camera and cached, and each frame casts only the rays of the 4x4 pixel blocks that some capsule's
+projected bounding box touches (about 30k rays, 5k triangles): ~9 ms per frame with colour on
+one core of the development machine, against a 20 ms budget.
 """
 from __future__ import annotations
 

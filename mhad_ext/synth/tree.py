@@ -151,7 +151,12 @@ def _write_sequence(job) -> dict:
     from .camera import kinect_camera
     from .markers import occlude_markers, place_markers
     from .motion import make_motion
-    from .openpose_sim import SimParams, body25_from_mhad_bvh, simulate_keypoints, write_openpose_json
+    from .openpose_sim import (
+        SimParams,
+        body25_from_mhad_bvh,
+        simulate_keypoints,
+        write_openpose_json,
+    )
     from .render import render_sequence
 
     root, p, s, a, r = job
