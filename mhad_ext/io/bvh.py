@@ -18,15 +18,14 @@ Conventions (the usual BVH reading, checked against hand-computed examples in th
 """
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from mhad_ext.atomic import atomic_path
 from mhad_ext.errors import InputError
 from mhad_ext.skeletons import Skeleton
 
@@ -448,20 +447,12 @@ def write_bvh(path: str | Path, skeleton: BvhSkeleton, frames: np.ndarray, frame
     emit(0, 0)
     out += ["MOTION", f"Frames: {frames.shape[0]}", f"Frame Time: {frame_time_s:.10g}"]
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="ascii", newline="\n") as fh:
             fh.write("\n".join(out) + "\n")
             if frames.size:
                 rounded = np.round(frames, decimals) + 0.0  # + 0.0 turns -0.0 into 0.0
                 np.savetxt(fh, rounded, fmt=f"%.{decimals}f", delimiter=" ")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # --------------------------------------------------------------------------------------------

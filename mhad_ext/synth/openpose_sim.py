@@ -18,14 +18,13 @@ pixels of the 640x480 Kinect image; probabilities are per joint-frame unless sta
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from mhad_ext.atomic import atomic_path
 from mhad_ext.errors import ConfigError
 from mhad_ext.skeletons import BODY_25, MHAD_BVH
 from mhad_ext.synth.camera import Camera
@@ -396,16 +395,6 @@ def write_openpose_json(directory: str | Path, stem: str, frame_index: int,
     directory = Path(directory)
     path = directory / openpose_json_name(stem, frame_index)
     data = openpose_json_text(people).encode("ascii")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            if fsync:
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, fsync=fsync) as tmp:
+        tmp.write_bytes(data)
     return path
