@@ -27,10 +27,10 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mhad_ext.camera import kinect_camera  # noqa: E402
 from mhad_ext.io.netpbm import read_pgm, write_pgm  # noqa: E402
 from mhad_ext.pose.lift import SAMPLERS, lift_sequence  # noqa: E402
 from mhad_ext.pose.track import track_subject  # noqa: E402
-from mhad_ext.synth.camera import kinect_camera  # noqa: E402
 
 cv2.setNumThreads(1)
 RESULTS = Path(__file__).resolve().parent / "results" / "lift.json"

@@ -14,6 +14,7 @@ Exit codes: 0 success, 1 some sequences failed or files are bad, 2 usage or conf
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections import Counter
@@ -55,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--executor", choices=("serial", "processes", "dask"),
                    help="override the executor choice (default: serial for 1 worker, dask else)")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
+    b.add_argument("--openpose-bin", help="a user-installed OpenPose binary: the estimate stage "
+                   "runs it (BODY_25, --write_json) where a sequence has no JSON yet; JSON goes "
+                   "to --set estimate.openpose_root=DIR")
 
     s = sub.add_parser("status", help="per stage: up to date, stale, missing, failed")
     _add_pipeline_args(s)
@@ -126,6 +130,8 @@ def _make_build(args, *, generate: bool):
 def cmd_build(args) -> int:
     from .pipeline.executors import executor
 
+    if args.openpose_bin:
+        args.overrides = [*args.overrides, f"estimate.openpose_bin={json.dumps(args.openpose_bin)}"]
     build = _make_build(args, generate=True)
     plan = build.make_plan()
     if args.dry_run:

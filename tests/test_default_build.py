@@ -29,7 +29,8 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     row["stats"]["positions"]["mean"] += 1.0
     assert compare_manifests(built, tampered, exact=True)
     assert compare_manifests(built, tampered, exact=False)
-    ds = open_dataset(version_dir)
+    assert open_dataset(version_dir).stage == config.final_stage == "estimate"
+    ds = open_dataset(version_dir, stage="mocap")
     seq = ds["S01_A02_R01"]
     assert seq.joint_names == MHAD_BVH.joint_names and seq.units == "mm" and seq.fps == 480.0
     assert seq.positions.shape == (1200, 35, 3) and seq.mask.all()
@@ -39,5 +40,6 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     capsys.readouterr()
     assert main(["info", str(version_dir)]) == 0
     text = capsys.readouterr().out
-    assert "mhad_extended 0.1.0" in text and "6 sequences" in text and "480 Hz" in text
+    assert f"mhad_extended {config.version}" in text and "6 sequences" in text
+    assert "BODY_25" in text or "Nose" in text
     assert main(["validate", str(tmp_path)]) == 0

@@ -130,9 +130,9 @@ def test_person_video_frames():
 def test_five_people_kinect_frame_lifts_to_a_plausible_body():
     _mediapipe()
     cv2 = pytest.importorskip("cv2")
+    from mhad_ext.camera import Camera
     from mhad_ext.pose.lift import lift_sequence
     from mhad_ext.pose.mediapipe_source import MediaPipeBody25
-    from mhad_ext.synth.camera import Camera
     folder = _shared("rgbd", "pcl_five_people")
     rgb = cv2.cvtColor(cv2.imread(str(folder / "five_people_color.png")), cv2.COLOR_BGR2RGB)
     depth = cv2.imread(str(folder / "five_people_depth_mm.png"), cv2.IMREAD_ANYDEPTH)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mhad_ext.camera import Camera
 from mhad_ext.io.mhad_raw import KINECT_CALIBRATION
 from mhad_ext.pose.lift import (
     SAMPLERS,
@@ -14,7 +15,6 @@ from mhad_ext.pose.lift import (
     sample_depth,
     sample_depth_sequence,
 )
-from mhad_ext.synth.camera import Camera
 
 K01 = KINECT_CALIBRATION["K01"]
 CAM = Camera(K=K01["K"], dist=K01["dist"], R_world_to_cam=K01["Rw"], t_world_to_cam_mm=K01["Tw_mm"])

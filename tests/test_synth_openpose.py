@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from synth_poses import posed, right_hand_behind_back, tpose
 
+from mhad_ext.camera import kinect_camera
 from mhad_ext.errors import ConfigError
 from mhad_ext.skeletons import BODY_25, MHAD_BVH
-from mhad_ext.synth.camera import kinect_camera
 from mhad_ext.synth.openpose_sim import (
     SWAP_GROUPS,
     SimParams,

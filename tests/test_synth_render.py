@@ -1,4 +1,4 @@
-"""Camera maths and the synthetic Kinect renderer (mhad_ext.synth.camera / .render)."""
+"""Camera maths and the synthetic Kinect renderer (mhad_ext.camera / .render)."""
 from __future__ import annotations
 
 import cv2
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from synth_poses import posed, tpose
 
+from mhad_ext.camera import Camera, kinect_camera
 from mhad_ext.io.mhad_raw import KINECT_CALIBRATION
 from mhad_ext.skeletons import MHAD_BVH
-from mhad_ext.synth.camera import Camera, kinect_camera
 from mhad_ext.synth.render import (
     PART_FLOOR,
     PART_NAMES,

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mhad_ext.camera import Camera
 from mhad_ext.errors import ConfigError
 from mhad_ext.io.bvh import forward_kinematics, read_bvh
 from mhad_ext.io.mhad_raw import (
@@ -23,7 +24,6 @@ from mhad_ext.io.netpbm import read_pgm, read_ppm
 from mhad_ext.io.openpose_json import read_openpose_folder
 from mhad_ext.pipeline.config import load_pipeline
 from mhad_ext.skeletons import MHAD_BVH
-from mhad_ext.synth.camera import Camera
 from mhad_ext.synth.render import joint_radius_mm
 from mhad_ext.synth.tree import ensure_synthetic_tree, generate_tree, synthetic_tree_path
 

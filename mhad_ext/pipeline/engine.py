@@ -146,11 +146,12 @@ class Build:
             for seq_id in ids:
                 if spec.is_source:
                     raw = raws[seq_id]
-                    inputs = {"raw": self.raw_cache.raw_fingerprint(raw.root, raw.files)}
+                    inputs = {"raw": self.raw_cache.raw_fingerprint(raw)}
                 else:
                     raw = None
                     inputs = {up: expected[(up, seq_id)] for up in spec.inputs}
-                prov = provenance(s, spec.code_version, params, inputs, seq_id)
+                fp_params = {k: v for k, v in params.items() if k not in spec.path_params}
+                prov = provenance(s, spec.code_version, fp_params, inputs, seq_id)
                 fp = fingerprint(prov)
                 expected[(s, seq_id)] = fp
                 state, reason = self._judge(s, seq_id, fp, prov)

@@ -62,10 +62,11 @@ class RawHashCache:
         self.dirty = True
         return digest
 
-    def raw_fingerprint(self, root: str, files: tuple[str, ...]) -> str:
+    def raw_fingerprint(self, raw) -> str:
+        """Hash of a RawInput's relative file names and contents."""
         h = hashlib.sha256()
-        for rel in sorted(files):
-            h.update(f"{rel}\0{self.sha256(Path(root) / rel)}\n".encode())
+        for rel in sorted(raw.files):
+            h.update(f"{rel}\0{self.sha256(raw.path(rel))}\n".encode())
         return h.hexdigest()
 
     def save(self) -> None:

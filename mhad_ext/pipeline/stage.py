@@ -20,13 +20,22 @@ from ..sequence import Sequence
 
 @dataclass(frozen=True)
 class RawInput:
-    """The raw files behind one sequence of a source stage (paths relative to ``root``)."""
+    """The raw files behind one sequence of a source stage.
+
+    ``files`` are relative to ``root``, or ``"label:relative/path"`` relative to
+    ``roots[label]`` (e.g. OpenPose output kept outside the MHAD tree). Only these relative
+    names and the files' contents enter the fingerprint, never the absolute roots.
+    """
 
     root: str
     files: tuple[str, ...]
     meta: dict = field(default_factory=dict)
+    roots: dict = field(default_factory=dict)
 
     def path(self, rel: str) -> Path:
+        label, sep, rest = rel.partition(":")
+        if sep and label in self.roots:
+            return Path(self.roots[label]) / rest
         return Path(self.root) / rel
 
 
@@ -52,6 +61,9 @@ class StageSpec:
     discover: Callable[[Path, dict], dict[str, RawInput]] | None = None
     summarize: Callable[[dict[str, dict]], list[str]] | None = None
     description: str = ""
+    #: parameters naming folders: passed to the stage but kept out of the fingerprint, since
+    #: moving data must not make shards stale (the files' contents are fingerprinted instead)
+    path_params: tuple[str, ...] = ()
 
     @property
     def is_source(self) -> bool:

@@ -23,14 +23,18 @@ MANIFEST_VERSION = 1
 
 def environment() -> dict[str, str]:
     """Versions that can change floating-point results; recorded to judge exact comparisons."""
-    import h5py
-    import numpy
-    import scipy
+    from importlib.metadata import PackageNotFoundError, version
 
-    return {"python": platform.python_version(), "machine": platform.machine(),
-            "system": platform.system(), "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "h5py": h5py.__version__, "hdf5": h5py.version.hdf5_version,
-            "mhad_ext": __version__}
+    import h5py
+
+    env = {"python": platform.python_version(), "machine": platform.machine(),
+           "system": platform.system(), "hdf5": h5py.version.hdf5_version, "mhad_ext": __version__}
+    for dist in ("numpy", "scipy", "h5py", "open3d", "opencv-python-headless"):
+        try:
+            env[dist] = version(dist)
+        except PackageNotFoundError:
+            env[dist] = "absent"
+    return env
 
 
 class Manifest:

@@ -25,9 +25,9 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from mhad_ext.atomic import atomic_path
+from mhad_ext.camera import Camera
 from mhad_ext.errors import ConfigError
 from mhad_ext.skeletons import BODY_25, MHAD_BVH
-from mhad_ext.synth.camera import Camera
 from mhad_ext.synth.render import HEEL_RADIUS_MM, head_sphere_mm, heel_points_mm, joint_radius_mm
 
 _J = MHAD_BVH.index

@@ -21,8 +21,8 @@ from typing import Iterator, NamedTuple
 import numpy as np
 import open3d as o3d
 
+from mhad_ext.camera import Camera
 from mhad_ext.skeletons import MHAD_BVH
-from mhad_ext.synth.camera import Camera
 
 #: What a pixel shows; ``part_id`` is the index into this tuple, -1 = nothing (no hit / too far).
 PART_NAMES: tuple[str, ...] = (

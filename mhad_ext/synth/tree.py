@@ -145,10 +145,10 @@ def _write_calibration(root: Path, p: dict) -> dict:
 
 def _write_sequence(job) -> dict:
     """Write every file of one sequence (mocap, both Kinects, OpenPose, truth); returns counts."""
+    from ..camera import kinect_camera
     from ..io.bvh import forward_kinematics_transforms, write_bvh
     from ..io.mhad_raw import write_optical_mocap
     from ..io.netpbm import write_pgm, write_ppm
-    from .camera import kinect_camera
     from .markers import occlude_markers, place_markers
     from .motion import make_motion
     from .openpose_sim import (

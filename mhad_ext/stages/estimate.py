@@ -1,0 +1,314 @@
+"""Stage ``estimate``: 2D BODY_25 keypoints + Kinect depth → 3D D-Mocap in the MHAD world frame.
+
+For one Kinect (parameter ``kinect``), per sequence:
+
+1. keypoints: OpenPose ``--write_json`` output (``source = "openpose"``, one folder per Kinect
+   sequence under ``openpose_root``: ``KinNN/SXX/AYY/RZZ/*_keypoints.json``; the synthetic tree
+   keeps its simulated output in ``<raw root>/OpenPose``, read by the same reader as
+   ``source = "synthetic"``), or the built-in MediaPipe detector on the colour frames
+   (``source = "mediapipe"``, the optional extra ``mhad-ext[pose]``). The subject is chosen and
+   tracked across frames (``chosen_person`` records the choice per frame).
+2. depth at each keypoint, by ``sampler``: "nearest" (the paper's ros_openpose_rgbd, default),
+   "median" (of the valid pixels in a window) or "robust" (the nearest surface in the window;
+   fixes keypoints that fall just past a thin limb's edge onto the background).
+3. back-projection with the Kinect intrinsics (``undistort`` the keypoint first, or not as in
+   the paper), then camera → world with RwTw.
+
+Output: ``positions`` (T, 25, 3) float32 mm, BODY_25, world frame (Y up); ``mask``;
+``confidence`` (detector c × depth validity); ``mocap_frame`` (the correspondence file's mocap
+frame per Kinect frame, -1 where it has none); ``time_s`` from the Kinect time stamps (the mocap
+clock). A frame with no JSON, no person or no depth frame is NaN + mask False and is counted in
+``attrs["counts"]``; an unreadable file fails the sequence, naming the file.
+
+When the sequence's BVH is present, the summary reports the error of the estimated joints
+shared with the mocap skeleton (MHAD16), per joint, and for every sampler the fraction of
+joints more than 200 mm off: a measure of the raw D-Mocap before any registration.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..io.bvh import forward_kinematics, read_bvh
+from ..io.mhad_raw import discover as discover_layout
+from ..io.mhad_raw import (
+    frame_number,
+    kinect_id,
+    read_correspondences,
+    read_extrinsics,
+    read_intrinsics,
+    read_timestamps,
+)
+from ..io.netpbm import read_pgm, read_ppm
+from ..io.openpose_json import read_openpose_folder
+from ..pipeline.stage import RawInput, StageContext, StageSpec, register_stage
+from ..pose.lift import confidence_and_mask, lift_keypoints, sample_depth_sequence
+from ..pose.track import track_subject
+from ..sequence import Sequence
+from ..skeletons import BODY_25, MHAD16
+from .match import body25_to_mhad16, bvh_to_mhad16
+from .mocap import AXES, BVH_CM_TO_MM
+
+SOURCES = ("openpose", "synthetic", "mediapipe")
+SAMPLERS = ("nearest", "median", "robust")
+GROSS_ERROR_MM = 200.0
+CHUNK_FRAMES = 64
+
+DEFAULTS = {
+    "kinect": "K01",
+    "source": "openpose",
+    "openpose_root": "",          # "" = <raw root>/OpenPose (where the synthetic tree keeps it)
+    "sampler": "nearest",
+    "window_px": 3,               # half-width of the median/robust window
+    "min_depth_mm": 1.0,          # depth 0 is "no reading"
+    "max_depth_mm": 3500.0,       # MHAD's official demo drops depth beyond 3.5 m
+    "cluster_gap_mm": 100.0,      # robust: depth gap separating surfaces in the window
+    "undistort": False,           # the paper back-projects without undistortion
+    "track_max_jump": 0.5,        # re-initialise the track beyond this jump (skeleton sizes)
+    "openpose_bin": "",           # a user-installed OpenPose: run it where JSON is missing
+    "openpose_model_folder": "",  # its models/ folder, if not found from its working directory
+}
+
+
+def _openpose_dir(raw_root: Path, params: dict, key, kin: str) -> tuple[str, Path]:
+    base = Path(params["openpose_root"]) if params["openpose_root"] else raw_root / "OpenPose"
+    rel = Path(f"Kin{kin[1:]}") / f"S{key.subject:02d}" / f"A{key.action:02d}" / f"R{key.repetition:02d}"
+    return str(base), rel
+
+
+def discover(raw_root: Path, params: dict) -> dict[str, RawInput]:
+    if params["source"] not in SOURCES:
+        raise InputError(f"estimate.source must be one of {', '.join(SOURCES)}, got "
+                         f"{params['source']!r}", fix="set --set estimate.source=openpose")
+    if params["source"] == "synthetic" and not (raw_root / "synthetic.json").is_file():
+        raise InputError("estimate.source = synthetic needs the synthetic tree (synthetic.json)",
+                         path=raw_root, fix="use source = openpose with your OpenPose output")
+    kin = kinect_id(params["kinect"])
+    layout = discover_layout(raw_root)
+    found = {}
+    for key in layout.sequences:
+        depth = layout.depth_frames(key, kin)
+        if not depth:
+            continue
+        files = [*layout.calibration(kin), layout.timestamps(key, kin),
+                 layout.correspondences(key, kin), layout.bvh(key), *depth]
+        if params["source"] == "mediapipe":
+            files += layout.color_frames(key, kin)
+        if params["openpose_bin"]:
+            if not params["openpose_root"]:
+                raise InputError("estimate.openpose_bin needs a folder for OpenPose's output",
+                                 fix="pass --set estimate.openpose_root=DIR (a writable folder)")
+            files += layout.color_frames(key, kin)    # the JSON is computed from these
+        rel = [str(p.relative_to(raw_root)) for p in files if p is not None]
+        roots = {}
+        if params["source"] != "mediapipe" and not params["openpose_bin"]:
+            base, sub = _openpose_dir(raw_root, params, key, kin)
+            roots["openpose"] = base
+            folder = Path(base) / sub
+            rel += [f"openpose:{(sub / p.name).as_posix()}"
+                    for p in sorted(folder.glob("*_keypoints.json"))] if folder.is_dir() else []
+        missing = [name for name, p in (("extrinsics", layout.calibration(kin)[0]),
+                                        ("intrinsics", layout.calibration(kin)[1]),
+                                        ("time stamps", layout.timestamps(key, kin)),
+                                        ("correspondences", layout.correspondences(key, kin)))
+                   if p is None]
+        found[key.id] = RawInput(str(raw_root), tuple(rel), {
+            "subject": key.subject, "action": key.action, "repetition": key.repetition,
+            "kinect": kin, "missing": missing}, roots)
+    return found
+
+
+def _camera(layout, kin: str) -> Camera:
+    rw, intr = layout.calibration(kin)
+    Rw, Tw = read_extrinsics(rw)
+    cal = read_intrinsics(intr)
+    return Camera(K=cal.K, dist=cal.dist, R_world_to_cam=Rw, t_world_to_cam_mm=Tw)
+
+
+def _depth_frames(paths_by_frame: dict[int, Path], n: int, counts: dict) -> list[np.ndarray | None]:
+    frames = []
+    for i in range(n):
+        p = paths_by_frame.get(i)
+        if p is None:
+            counts["missing_depth_frames"] += 1
+            frames.append(None)
+        else:
+            frames.append(read_pgm(p))   # a truncated or corrupt frame fails the sequence
+    return frames
+
+
+def _keypoints(ctx, layout, key, kin, n, depth, counts):
+    """The tracked subject's (T, 25, 3) keypoints, the detector's name, and the OpenPose run
+    record if the stage ran OpenPose itself (else None)."""
+    p = ctx.params
+    run = None
+    if p["source"] == "mediapipe":
+        from ..pose.mediapipe_source import detect_sequence
+
+        colors = {frame_number(c): c for c in layout.color_frames(key, kin)}
+        missing = [i for i in range(n) if i not in colors]
+        if missing:
+            raise InputError(f"colour frames {missing[:5]} missing", path=layout.frame_dir(key, kin),
+                             fix="restore the colour .ppm frames of this sequence")
+        people = detect_sequence(read_ppm(colors[i]) for i in range(n))
+        detector = "mediapipe==0.10.14 BlazePose full (model_complexity=1)"
+    else:
+        base, sub = _openpose_dir(Path(ctx.raw.root), p, key, kin)
+        folder = Path(base) / sub
+        if p["openpose_bin"] and not any(folder.glob("*_keypoints.json")):
+            run = _run_openpose(p, layout.color_frames(key, kin), folder)
+        if not folder.is_dir():
+            raise InputError("no OpenPose output for this sequence", path=folder,
+                             fix="run OpenPose (BODY_25, --write_json) on the colour frames and "
+                             "point --set estimate.openpose_root=DIR at the folder holding "
+                             "KinNN/SXX/AYY/RZZ/")
+        ops = read_openpose_folder(folder, n_frames=n)
+        people = ops.people
+        counts["missing_json_frames"] = len(ops.missing_frames)
+        detector = f"OpenPose JSON {', '.join(sorted(set(ops.versions))) or '?'}"
+    track = track_subject(people, depth_frames=lambda t: depth[t] if depth[t] is not None
+                          else np.zeros((480, 640), np.uint16), max_jump=p["track_max_jump"])
+    counts["frames_without_person"] = track.n_frames_empty
+    counts["frames_with_several_people"] = track.n_frames_multiple
+    counts["track_reinit"] = track.n_reinit
+    return track, detector, run
+
+
+def _run_openpose(p: dict, colour_frames: list[Path], json_dir: Path) -> dict:
+    """Run the user's OpenPose (BODY_25, --write_json) over one sequence's colour frames."""
+    import tempfile
+
+    from ..pose.openpose_bin import link_frames, run_openpose
+
+    with tempfile.TemporaryDirectory(prefix="mhad_ext_openpose_") as tmp:
+        image_dir = link_frames(colour_frames, Path(tmp) / "images")
+        run = run_openpose(p["openpose_bin"], image_dir, json_dir,
+                           model_folder=p["openpose_model_folder"] or None)
+    return {"command": run.command, "binary": run.binary, "n_images": run.n_images,
+            "elapsed_s": round(run.elapsed_s, 2)}
+
+
+def _sample(depth, uv, method, p):
+    """Depth (T, J) mm at ``uv`` (T, J, 2), in chunks of frames (frames without depth: NaN)."""
+    out = np.full(uv.shape[:2], np.nan)
+    kwargs = dict(window_px=p["window_px"], min_depth_mm=p["min_depth_mm"],
+                  max_depth_mm=p["max_depth_mm"], cluster_gap_mm=p["cluster_gap_mm"])
+    have = np.array([d is not None for d in depth])
+    idx = np.flatnonzero(have)
+    for start in range(0, len(idx), CHUNK_FRAMES):
+        sel = idx[start:start + CHUNK_FRAMES]
+        stack = np.stack([depth[i] for i in sel])
+        out[sel] = sample_depth_sequence(stack, uv[sel], method, **kwargs)
+    return out
+
+
+def compute(ctx: StageContext) -> Sequence:
+    p, raw = ctx.params, ctx.raw
+    kin = kinect_id(p["kinect"])
+    if raw.meta["missing"]:
+        raise InputError(f"{', '.join(raw.meta['missing'])} file(s) missing for Kinect {kin}",
+                         path=raw.root, fix="restore them from your MHAD copy "
+                         "(`mhad_ext check-raw` lists what is missing)")
+    root = Path(raw.root)
+    layout = discover_layout(root)
+    key = next(k for k in layout.sequences if k.id == ctx.seq_id)
+    camera = _camera(layout, kin)
+    frame_idx, time_s = read_timestamps(layout.timestamps(key, kin))
+    n = len(frame_idx)
+    if n == 0 or np.any(frame_idx != np.arange(n)):
+        raise InputError(f"time stamps must number the frames 0..N-1 (found {frame_idx[:5]}...)",
+                         path=layout.timestamps(key, kin), fix="restore the file")
+    bvh_path = layout.bvh(key)
+    mocap = read_bvh(bvh_path) if bvh_path else None
+    corr = read_correspondences(layout.correspondences(key, kin),
+                                n_mocap_frames=mocap.n_frames if mocap else None)
+    mocap_frame = np.full(n, -1, dtype=np.int64)
+    ok = (corr.kinect_frame >= 0) & (corr.kinect_frame < n)
+    mocap_frame[corr.kinect_frame[ok]] = corr.mocap_frame[ok]
+    counts = {"frames": n, "missing_depth_frames": 0, "missing_json_frames": 0}
+    depth = _depth_frames({frame_number(d): d for d in layout.depth_frames(key, kin)}, n, counts)
+    track, detector, run = _keypoints(ctx, layout, key, kin, n, depth, counts)
+    uv, c = track.keypoints[..., :2], track.keypoints[..., 2]
+    detected = np.isfinite(uv).all(-1) & (c > 0)
+    on_image = detected & (uv[..., 0] > -0.5) & (uv[..., 0] < camera.width - 0.5) \
+        & (uv[..., 1] > -0.5) & (uv[..., 1] < camera.height - 0.5)
+    counts["keypoints_off_image"] = int((detected & ~on_image).sum())
+    uv = np.where(on_image[..., None], uv, np.nan)
+
+    def lift(method):
+        d = _sample(depth, uv, method, p)
+        X = lift_keypoints(uv, d, camera, undistort=p["undistort"])
+        conf, mask = confidence_and_mask(c, np.isfinite(d))
+        return X, conf, mask
+
+    X, conf, mask = lift(p["sampler"])
+    counts["keypoints_without_depth"] = int((on_image & ~mask).sum())
+    X[~mask] = np.nan
+    metrics = {"counts": counts}
+    if mocap is not None:
+        truth = bvh_to_mhad16(forward_kinematics(mocap.skeleton, mocap.frames,
+                                                 scale_to_mm=BVH_CM_TO_MM))
+        has_ref = mocap_frame >= 0
+        ref = np.full((n, 16, 3), np.nan)
+        ref[has_ref] = truth[mocap_frame[has_ref]]
+        for method in SAMPLERS:
+            Xm, _, mm = (X, conf, mask) if method == p["sampler"] else lift(method)
+            est16, valid16 = body25_to_mhad16(Xm, mm)
+            err = np.linalg.norm(est16 - ref, axis=-1)       # (T, 16), NaN where either is missing
+            entry = {"n": int(np.isfinite(err).sum()),
+                     "gross": int((err > GROSS_ERROR_MM).sum())}
+            if method == p["sampler"]:
+                entry["sum_mm_per_joint"] = np.nansum(err, axis=0).tolist()
+                entry["n_per_joint"] = np.isfinite(err).sum(axis=0).tolist()
+            metrics[f"error_{method}"] = entry
+    return Sequence(
+        ctx.seq_id,
+        {"time_s": np.asarray(time_s, np.float64), "positions": X.astype(np.float32),
+         "mask": mask, "confidence": conf.astype(np.float32), "mocap_frame": mocap_frame,
+         "chosen_person": track.chosen.astype(np.int64)},
+        BODY_25.joint_names, BODY_25.parents,
+        fps=float(np.round((n - 1) / (time_s[-1] - time_s[0]), 3)) if n > 1 else 30.0,
+        source=f"MHAD Kinect {kin} depth + {detector}", axes=AXES,
+        array_units={"confidence": "1", "mocap_frame": "frame index (mocap, 480 Hz)",
+                     "chosen_person": "index of the tracked person in each frame's list"},
+        attrs={**{k: raw.meta[k] for k in ("subject", "action", "repetition", "kinect")},
+               "detector": detector, "metrics": metrics,
+               **({"openpose_run": run} if run else {})})
+
+
+def summarize(metrics: dict[str, dict]) -> list[str]:
+    """Per-joint error of the estimate against the mocap (MHAD16 joints), and gross errors."""
+    rows = [m for m in metrics.values() if any(k.startswith("error_") for k in m)]
+    lines = []
+    counts = {}
+    for m in metrics.values():
+        for k, v in m.get("counts", {}).items():
+            counts[k] = counts.get(k, 0) + v
+    if counts:
+        lines.append("counted: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items()
+                                             if k != "frames" and v) or "nothing missing")
+    if not rows:
+        return lines
+    chosen = next(k for k in rows[0] if k.startswith("error_") and "sum_mm_per_joint" in rows[0][k])
+    s = np.sum([r[chosen]["sum_mm_per_joint"] for r in rows], axis=0)
+    n = np.sum([r[chosen]["n_per_joint"] for r in rows], axis=0)
+    per_joint = s / np.maximum(n, 1)
+    lines.append(f"error against mocap before registration ({chosen[6:]} sampler, MHAD16, mm): "
+                 f"mean {s.sum() / max(n.sum(), 1):.1f}")
+    lines.append("  " + ", ".join(f"{j} {e:.0f}" for j, e in zip(MHAD16.joint_names, per_joint)))
+    gross = []
+    for method in SAMPLERS:
+        key = f"error_{method}"
+        tot = sum(r[key]["n"] for r in rows if key in r)
+        bad = sum(r[key]["gross"] for r in rows if key in r)
+        gross.append(f"{method} {100 * bad / max(tot, 1):.1f} %")
+    lines.append(f"joints > {GROSS_ERROR_MM:.0f} mm off, per sampler: " + ", ".join(gross))
+    return lines
+
+
+register_stage(StageSpec("estimate", "1", DEFAULTS, compute, discover=discover,
+                         summarize=summarize, path_params=("openpose_root", "openpose_bin", "openpose_model_folder"),
+                         description="2D BODY_25 keypoints + depth → 3D BODY_25 (mm, world)"))
