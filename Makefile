@@ -26,10 +26,17 @@ system-deps:
 	  fi; \
 	fi
 
+# The built-in pose detector (MediaPipe 0.10.14, the last release shipping the BlazePose model)
+# is installed without its declared dependencies, which would replace opencv-python-headless
+# with opencv-contrib-python and pull in jax; the legacy Pose solution needs only these.
+POSE_DEPS := "protobuf>=4.25.3,<5" absl-py attrs flatbuffers "scikit-image>=0.21"
+
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test,bench,lint]"
+	$(PY) -m pip install -q --no-deps mediapipe==0.10.14
+	$(PY) -m pip install -q $(POSE_DEPS)
 	touch $@
 
 mhad-extended: install
