@@ -8,6 +8,8 @@
     mhad_ext info PATH
     mhad_ext synth --out DIR [--subjects 2 --actions 3 --repetitions 1 --seed 0]
     mhad_ext check-raw --raw-root PATH
+    mhad_ext import-published ROOT --out DIR [--facing front|rear|both]
+    mhad_ext compare A [B] [--field-b reference]
 
 Exit codes: 0 success, 1 some sequences failed or files are bad, 2 usage or configuration error.
 """
@@ -82,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check-raw", help="report what a raw MHAD copy lacks")
     c.add_argument("--raw-root", required=True)
+
+    from . import compare, published
+
+    published.add_arguments(sub.add_parser(
+        "import-published", help="import the authors' published extended MHAD into shards"))
+    compare.add_arguments(sub.add_parser(
+        "compare", help="per-joint distance between two builds (or a build and its reference)"))
     return ap
 
 
@@ -302,5 +311,18 @@ def cmd_check_raw(args) -> int:
     return 0 if report.ok else 1
 
 
+def cmd_import_published(args) -> int:
+    from .published import run
+
+    return run(args)
+
+
+def cmd_compare(args) -> int:
+    from .compare import run
+
+    return run(args)
+
+
 COMMANDS = {"build": cmd_build, "status": cmd_status, "validate": cmd_validate,
-            "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw}
+            "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw,
+            "import-published": cmd_import_published, "compare": cmd_compare}

@@ -29,7 +29,7 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     row["stats"]["positions"]["mean"] += 1.0
     assert compare_manifests(built, tampered, exact=True)
     assert compare_manifests(built, tampered, exact=False)
-    assert open_dataset(version_dir).stage == config.final_stage == "estimate"
+    assert open_dataset(version_dir).stage == config.final_stage == "debias"
     ds = open_dataset(version_dir, stage="mocap")
     seq = ds["S01_A02_R01"]
     assert seq.joint_names == MHAD_BVH.joint_names and seq.units == "mm" and seq.fps == 480.0

@@ -107,11 +107,9 @@ def load_pipeline(path: str | Path | None = None, overrides: list[str] = ()) -> 
                                   path=path, fix=f"list {up} before {s} in pipeline.stages")
         seen.add(s)
     stage_tables = doc.get("stages", {})
-    unknown_tables = set(stage_tables) - set(stages)
-    if unknown_tables:
-        raise ConfigError(f"parameters given for stages not in the pipeline: "
-                          f"{sorted(unknown_tables)}", path=path,
-                          fix="remove them or add the stages to pipeline.stages")
+    for name, table in stage_tables.items():
+        get_stage(name)                    # an unknown stage name is an error (a typo) ...
+        _merge_params(name, table, path)   # ... and so is an unknown or mistyped parameter
     params = {s: _merge_params(s, stage_tables.get(s, {}), path) for s in stages}
     return PipelineConfig(dataset=str(ds["name"]), version=version, stages=stages, params=params,
                           description=str(ds.get("description", "")), release_notes=notes,

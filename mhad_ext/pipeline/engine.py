@@ -142,6 +142,7 @@ class Build:
             if self.only:
                 ids = [i for i in ids if any(fnmatch.fnmatchcase(i, g) for g in self.only)]
             ids_of[s] = ids
+            groups = self._groups(spec, params, ids)
             items = []
             for seq_id in ids:
                 if spec.is_source:
@@ -149,7 +150,11 @@ class Build:
                     inputs = {"raw": self.raw_cache.raw_fingerprint(raw)}
                 else:
                     raw = None
+                    members = groups.get(seq_id, [seq_id])
                     inputs = {up: expected[(up, seq_id)] for up in spec.inputs}
+                    if len(members) > 1 or members != [seq_id]:
+                        inputs["group"] = fingerprint({"members": {
+                            m: {up: expected[(up, m)] for up in spec.inputs} for m in members}})
                 fp_params = {k: v for k, v in params.items() if k not in spec.path_params}
                 prov = provenance(s, spec.code_version, fp_params, inputs, seq_id)
                 fp = fingerprint(prov)
@@ -161,6 +166,18 @@ class Build:
         self.raw_cache.save()
         self.plan = plan
         return plan
+
+    @staticmethod
+    def _groups(spec, params, ids) -> dict[str, list[str]]:
+        """Sequence id -> the ids of its group (for stages declared with ``group_by``)."""
+        if spec.group_by is None:
+            return {}
+        by_key: dict[str, list[str]] = {}
+        keys = {i: spec.group_by(i, params) for i in ids}
+        for i, k in keys.items():
+            if k is not None:
+                by_key.setdefault(k, []).append(i)
+        return {i: by_key[k] for i, k in keys.items() if k is not None}
 
     def _judge(self, stage: str, seq_id: str, fp: str, prov: dict) -> tuple[str, str]:
         shard = self.version_dir / stage / f"{seq_id}.h5"
@@ -231,8 +248,10 @@ class Build:
             summ = StageSummary(s)
             items = {i.seq_id: i for i in self.plan[s]}
             tasks = []
+            groups = self._groups(spec, self.config.params[s], list(items))
             for item in items.values():
-                upstream_ok = all((up, item.seq_id) in ok for up in spec.inputs)
+                members = groups.get(item.seq_id, [item.seq_id])
+                upstream_ok = all((up, m) in ok for up in spec.inputs for m in members)
                 if not upstream_ok:
                     summ.blocked += 1
                     continue
@@ -240,7 +259,7 @@ class Build:
                     summ.skipped += 1
                     ok.add((s, item.seq_id))
                     continue
-                tasks.append(self._task(item))
+                tasks.append(self._task(item, members))
             t0 = time.perf_counter()
             last_flush = t0
             bar = tqdm(total=len(tasks), desc=f"{s}", unit="seq", disable=not progress or not tasks,
@@ -280,9 +299,12 @@ class Build:
             for tmp in (self.version_dir / s).glob(".*.h5.tmp-*"):
                 tmp.unlink(missing_ok=True)
 
-    def _task(self, item: Item) -> Task:
+    def _task(self, item: Item, members: list[str] | None = None) -> Task:
         spec = get_stage(item.stage)
-        return Task(stage=item.stage, seq_id=item.seq_id, params=self.config.params[item.stage],
+        group_paths = {m: {up: str(self.version_dir / up / f"{m}.h5") for up in spec.inputs}
+                       for m in members} if members and members != [item.seq_id] else {}
+        return Task(group_paths=group_paths,
+                    stage=item.stage, seq_id=item.seq_id, params=self.config.params[item.stage],
                     provenance=item.provenance, fingerprint=item.fingerprint,
                     input_paths={up: str(self.version_dir / up / f"{item.seq_id}.h5")
                                  for up in spec.inputs},

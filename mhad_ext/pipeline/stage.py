@@ -41,12 +41,17 @@ class RawInput:
 
 @dataclass
 class StageContext:
-    """What a stage's ``compute`` receives for one sequence."""
+    """What a stage's ``compute`` receives for one sequence.
+
+    ``group`` holds, for a stage declared with ``group_by``, the upstream sequences of every
+    member of this sequence's group (this one included): {sequence id: {stage: Sequence}}.
+    """
 
     seq_id: str
     params: dict
     inputs: dict[str, Sequence]
     raw: RawInput | None = None
+    group: dict[str, dict[str, Sequence]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,9 @@ class StageSpec:
     #: parameters naming folders: passed to the stage but kept out of the fingerprint, since
     #: moving data must not make shards stale (the files' contents are fingerprinted instead)
     path_params: tuple[str, ...] = ()
+    #: for stages that fit something across sequences (e.g. one registration per subject):
+    #: (sequence id, params) -> group key, or None for "this sequence alone"
+    group_by: Callable[[str, dict], str | None] | None = None
 
     @property
     def is_source(self) -> bool:

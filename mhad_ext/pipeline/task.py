@@ -29,6 +29,7 @@ class Task:
     dataset: str
     dataset_version: str
     plugins: tuple = ()
+    group_paths: dict = field(default_factory=dict)   # member id -> {upstream stage: path}
 
 
 @dataclass
@@ -56,7 +57,10 @@ def run_task(task: Task) -> TaskResult:
         load_plugins(task.plugins)
         spec = get_stage(task.stage)
         inputs = {name: read_sequence(path, task.seq_id) for name, path in task.input_paths.items()}
-        seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw))
+        group = {sid: (inputs if sid == task.seq_id else
+                       {name: read_sequence(path, sid) for name, path in paths.items()})
+                 for sid, paths in task.group_paths.items()}
+        seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw, group))
         if not isinstance(seq, Sequence) or seq.id != task.seq_id:
             raise TypeError(f"stage {task.stage} returned {type(seq).__name__} "
                             f"{getattr(seq, 'id', '')!r} for sequence {task.seq_id}")

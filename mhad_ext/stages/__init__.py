@@ -1,2 +1,2 @@
 """Built-in stages. Importing this package registers them (see mhad_ext.pipeline.stage)."""
-from . import estimate, mocap  # noqa: F401
+from . import debias, estimate, hampel, match, mocap, register, sync  # noqa: F401

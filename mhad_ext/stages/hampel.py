@@ -167,3 +167,33 @@ def _check_parameters(window_frames, n_sigma, edge, min_valid, sigma_floor):
 # ---------------------------------------------------------------------------------------------
 # Stage declaration (added by the pipeline engine's owner).
 # ---------------------------------------------------------------------------------------------
+from mhad_ext.pipeline.stage import StageContext, StageSpec, register_stage  # noqa: E402
+
+HAMPEL_DEFAULTS = {"window_frames": 7, "n_sigma": 3.0, "edge": "shrink", "min_valid": 3,
+                   "sigma_floor_mm": 0.0}
+
+
+def _stage(ctx: StageContext):
+    """Hampel-filter the estimate's BODY_25 positions; ``hampel_replaced`` marks what changed."""
+    seq = ctx.inputs["estimate"]
+    p = ctx.params
+    filtered, replaced = hampel_filter(seq.positions.astype(np.float64), p["window_frames"],
+                                       p["n_sigma"], p["edge"], min_valid=p["min_valid"],
+                                       sigma_floor=p["sigma_floor_mm"])
+    seq.arrays["positions"] = filtered.astype(np.float32)
+    seq.arrays["hampel_replaced"] = replaced
+    seq.array_units["hampel_replaced"] = "bool"
+    seq.attrs["metrics"] = {"samples": int(seq.mask.sum()), "replaced": int(replaced.any(-1).sum()),
+                            "replaced_per_joint": replaced.any(-1).sum(0).tolist()}
+    return seq
+
+
+def _summarize(metrics):
+    samples = sum(m["samples"] for m in metrics.values())
+    replaced = sum(m["replaced"] for m in metrics.values())
+    return [f"replaced {replaced} of {samples} joint samples ({100 * replaced / max(samples, 1):.1f} %)"]
+
+
+register_stage(StageSpec("hampel", "1", HAMPEL_DEFAULTS, _stage, inputs=("estimate",),
+                         summarize=_summarize,
+                         description="Hampel outlier filter per joint and axis (window 7, 3σ)"))

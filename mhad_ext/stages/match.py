@@ -85,3 +85,28 @@ def bvh_to_mhad16(x_mm: np.ndarray, bvh_toe: str = "site",
     else:
         out[..., MHAD16.index("Neck"), :] = x[..., _M("Neck"), :]
     return out
+
+
+# --- stage ---------------------------------------------------------------------------------
+from ..pipeline.stage import StageContext, StageSpec, register_stage  # noqa: E402
+from ..sequence import Sequence  # noqa: E402
+
+
+def _stage(ctx: StageContext) -> Sequence:
+    """The Hampel-filtered BODY_25 D-Mocap on the 16 MHAD joints, with their confidence."""
+    seq = ctx.inputs["hampel"]
+    toe = ctx.params["toe"]
+    x16, m16 = body25_to_mhad16(seq.positions, seq.mask, toe)
+    conf = np.repeat(seq.arrays["confidence"][..., None], 3, axis=-1).astype(np.float64)
+    c16 = np.nan_to_num(body25_to_mhad16(conf, seq.mask, toe)[0][..., 0])
+    attrs = {k: v for k, v in seq.attrs.items() if k not in ("metrics", "_provenance")}
+    return Sequence(ctx.seq_id, {"time_s": seq.time_s, "positions": x16.astype(np.float32),
+                                 "mask": m16, "confidence": c16.astype(np.float32),
+                                 "mocap_frame": seq.arrays["mocap_frame"]},
+                    MHAD16.joint_names, MHAD16.parents, seq.fps, seq.source, axes=seq.axes,
+                    array_units={"confidence": "1", "mocap_frame": seq.array_units["mocap_frame"]},
+                    attrs=attrs)
+
+
+register_stage(StageSpec("match", "1", {"toe": "big"}, _stage, inputs=("hampel",),
+                         description="BODY_25 → the 16 joints shared with the MHAD mocap skeleton"))

@@ -268,3 +268,61 @@ def _float_dtype(a):
 # ---------------------------------------------------------------------------------------------
 # Stage declaration (added by the pipeline engine's owner).
 # ---------------------------------------------------------------------------------------------
+from mhad_ext.pipeline.stage import StageContext, StageSpec, register_stage  # noqa: E402
+from mhad_ext.sequence import id_parts  # noqa: E402
+
+REGISTER_MODES = ("sequence", "subject")
+REGISTER_DEFAULTS = {"mode": "sequence", "trim_fraction": 0.0, "n_iter": 5}
+
+
+def _subject_group(seq_id: str, params: dict) -> str | None:
+    if params["mode"] not in REGISTER_MODES:
+        raise StageError(f"register.mode must be one of {', '.join(REGISTER_MODES)}, got "
+                         f"{params['mode']!r}", fix="set --set register.mode=sequence")
+    subject = id_parts(seq_id).get("subject")
+    return f"S{subject:02d}" if params["mode"] == "subject" and subject is not None else None
+
+
+def _stage(ctx: StageContext):
+    """Kabsch-register the D-Mocap onto the reference; store R and t_mm (reference ≈ R·x + t)."""
+    p = ctx.params
+    seq = ctx.inputs["sync"]
+    if ctx.group:
+        ids = sorted(ctx.group)
+        triples = [(g["sync"].positions, g["sync"].reference_positions,
+                    g["sync"].mask & g["sync"].reference_mask) for g in (ctx.group[i] for i in ids)]
+        aligned_list, R, t, info = register_group(triples, trim_fraction=p["trim_fraction"],
+                                                  n_iter=p["n_iter"])
+        aligned = aligned_list[ids.index(ctx.seq_id)]
+        info = {**{k: v for k, v in info.items() if k != "per_sequence"},
+                **info["per_sequence"][ids.index(ctx.seq_id)], "group": ids}
+    else:
+        aligned, R, t, info = register_sequence(seq.positions, seq.reference_positions,
+                                                mask=seq.mask & seq.reference_mask,
+                                                trim_fraction=p["trim_fraction"], n_iter=p["n_iter"])
+    seq.arrays.update({"positions": aligned.astype(np.float32), "R": R, "t_mm": t})
+    seq.array_units.update({"R": "1 (rotation, D-Mocap world → mocap world)", "t_mm": "mm"})
+    seq.attrs["metrics"] = {"rms_before_mm": info["rms_before_mm"],
+                            "rms_after_mm": info["rms_after_mm"],
+                            "rotation_deg": float(np.degrees(np.arccos(
+                                np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))),
+                            "translation_mm": float(np.linalg.norm(t))}
+    return seq
+
+
+def _summarize(metrics):
+    if not metrics:
+        return []
+    m = list(metrics.values())
+    before = np.mean([x["rms_before_mm"] for x in m])
+    after = np.mean([x["rms_after_mm"] for x in m])
+    rot = np.median([x["rotation_deg"] for x in m])
+    tr = np.median([x["translation_mm"] for x in m])
+    return [f"RMS joint distance to mocap {before:.1f} → {after:.1f} mm (mean over sequences); "
+            f"median correction {rot:.2f}° and {tr:.1f} mm"]
+
+
+register_stage(StageSpec("register", "1", REGISTER_DEFAULTS, _stage, inputs=("sync",),
+                         summarize=_summarize, group_by=_subject_group,
+                         description="rigid Kabsch/SVD registration to the mocap frame, "
+                         "per sequence or per subject"))

@@ -1,0 +1,157 @@
+"""hampel → match → sync → register → debias: end to end on synthetic trees, and bad input."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhad_ext.dataset import open_dataset
+from mhad_ext.errors import StageError
+from mhad_ext.pipeline.config import load_pipeline
+from mhad_ext.pipeline.engine import Build
+from mhad_ext.pipeline.executors import executor
+from mhad_ext.pipeline.stage import StageContext, get_stage
+from mhad_ext.sequence import Sequence
+from mhad_ext.skeletons import MHAD16
+from mhad_ext.stages.sync import reference_at_kinect_frames
+from mhad_ext.synth.tree import generate_tree
+
+CHAIN = '["mocap", "estimate", "hampel", "match", "sync", "register", "debias"]'
+TREE = {"subjects": 1, "actions": 3, "seconds": 1.5, "seed": 7, "workers": 2}
+
+
+def build(raw, out, *overrides):
+    b = Build(load_pipeline(None, [f"pipeline.stages={CHAIN}", *overrides]), out, raw)
+    b.make_plan()
+    with executor("serial") as submit:
+        return b, {s.stage: s for s in b.run(submit, progress=False)}
+
+
+def mean_error(ds_path, stage, field="positions"):
+    errs = []
+    for seq in open_dataset(ds_path, stage=stage):
+        e = np.linalg.norm(seq.arrays[field] - seq.reference_positions, axis=-1)
+        errs.append(e[seq.mask & seq.reference_mask])
+    return float(np.mean(np.concatenate(errs)))
+
+
+@pytest.fixture(scope="module")
+def trees(tmp_path_factory):
+    root = tmp_path_factory.mktemp("trees")
+    exact = generate_tree(root / "exact", TREE, log=lambda *a: None)
+    drift = generate_tree(root / "drift", {**TREE, "calib_error_deg": 3.0,
+                                           "calib_error_mm": 40.0}, log=lambda *a: None)
+    return exact, drift
+
+
+def test_full_chain_reports_per_joint_error(trees, tmp_path):
+    b, summ = build(trees[0], tmp_path)
+    assert all(s.failed == 0 and s.done == 3 for s in summ.values())
+    final = summ["debias"].notes
+    assert final[0].startswith("final D-Mocap against mocap: mean joint error")
+    assert all(j in final[1] for j in MHAD16.joint_names)
+    seq = open_dataset(b.version_dir)["S01_A02_R01"]
+    assert seq.joint_names == MHAD16.joint_names and seq.reference == "reference"
+    assert seq.positions.shape == seq.reference_positions.shape
+    R = seq.arrays["R"]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    assert seq.arrays["bias_offsets_mm"].shape == (16, 3)
+    # each stage helps on average: register and debias bring the D-Mocap closer to the mocap
+    e_sync, e_reg = mean_error(b.version_dir, "sync"), mean_error(b.version_dir, "register")
+    e_final = mean_error(b.version_dir, "debias")
+    assert e_final < e_reg < e_sync
+
+
+def test_register_recovers_a_drifted_calibration(trees, tmp_path):
+    exact, drift = trees
+    b0, _ = build(exact, tmp_path / "exact")
+    b1, summ = build(drift, tmp_path / "drift")
+    before_exact = mean_error(b0.version_dir, "sync")
+    before = mean_error(b1.version_dir, "sync")
+    after = mean_error(b1.version_dir, "register")
+    after_exact = mean_error(b0.version_dir, "register")
+    assert before > 1.5 * before_exact         # 3° and 4 cm of drift: far off before register
+    assert after < after_exact + 5             # after it, as good as the exact calibration
+    rot = open_dataset(b1.version_dir)["S01_A01_R01"].arrays["R"]
+    angle = np.degrees(np.arccos((np.trace(rot) - 1) / 2))
+    assert 2.0 < angle < 4.0
+
+
+def test_per_subject_registration_shares_one_motion(trees, tmp_path):
+    b, summ = build(trees[0], tmp_path, "register.mode=\"subject\"")
+    assert summ["register"].done == 3
+    Rs = [s.arrays["R"] for s in open_dataset(b.version_dir, stage="register")]
+    for R in Rs[1:]:
+        np.testing.assert_array_equal(R, Rs[0])
+
+
+def _seq(positions, reference, mask=None, ref_mask=None):
+    T, J = positions.shape[:2]
+    mask = np.isfinite(positions).all(-1) if mask is None else mask
+    ref_mask = np.isfinite(reference).all(-1) if ref_mask is None else ref_mask
+    return Sequence("S01_A01_R01", {
+        "time_s": np.arange(T) / 30.0, "positions": positions.astype(np.float32), "mask": mask,
+        "reference": reference.astype(np.float32), "reference_mask": ref_mask},
+        MHAD16.joint_names, MHAD16.parents, 30.0, "test", reference="reference",
+        position_fields=("positions", "reference"))
+
+
+def run_stage(name, inputs, **params):
+    spec = get_stage(name)
+    return spec.compute(StageContext("S01_A01_R01", {**spec.defaults, **params}, inputs))
+
+
+def test_debias_removes_an_injected_offset_exactly():
+    rng = np.random.default_rng(0)
+    ref = rng.normal(0, 300, (40, 16, 3)).astype(np.float32).astype(np.float64)
+    offset = rng.normal(0, 50, (16, 3))
+    out = run_stage("debias", {"register": _seq(ref + offset, ref)})
+    np.testing.assert_allclose(out.arrays["bias_offsets_mm"], offset, atol=1e-3)
+    np.testing.assert_allclose(out.positions, ref, atol=1e-3)
+
+
+def test_all_nan_joint_is_kept_missing_and_reported():
+    rng = np.random.default_rng(1)
+    ref = rng.normal(0, 300, (30, 16, 3))
+    est = ref + rng.normal(0, 10, ref.shape)
+    est[:, MHAD16.index("LWrist")] = np.nan
+    out = run_stage("debias", {"register": _seq(est, ref)})
+    assert out.attrs["metrics"]["joints_not_corrected"] == ["LWrist"]
+    assert np.isnan(out.positions[:, MHAD16.index("LWrist")]).all()
+    assert not out.mask[:, MHAD16.index("LWrist")].any()
+
+
+def test_degenerate_registration_fails_clearly():
+    T = 20
+    line = np.zeros((T, 16, 3))
+    line[..., 0] = np.arange(16) * 100.0          # every joint on one line: rotation undefined
+    with pytest.raises(StageError, match="(?i)collinear"):
+        run_stage("register", {"sync": _seq(line, line + 5.0)})
+
+
+def test_hampel_on_short_sequences():
+    from mhad_ext.stages.hampel import hampel_filter
+
+    x = np.arange(5.0)[:, None] * np.ones((1, 3))
+    filtered, replaced = hampel_filter(x, 7)     # shorter than the window: shrunk windows
+    np.testing.assert_array_equal(filtered, x) and not replaced.any()
+    with pytest.raises(StageError, match="(?i)short|fewer"):
+        hampel_filter(np.zeros((2, 3)), 7)
+
+
+def test_sync_masks_frames_without_reference_and_time_disagreement():
+    mocap = np.random.default_rng(2).normal(0, 100, (480, 16, 3))
+    t_mocap = 10.0 + np.arange(480) / 480.0
+    t_kin = 10.0 + np.arange(30) / 30.0
+    frame = np.rint((t_kin - 10.0) * 480).astype(int)
+    frame[5] = -1                      # no correspondence
+    frame[7] = 600                     # beyond the mocap: a mismatched length
+    frame[9] += 48                     # 100 ms away from its time stamp
+    ref, valid, offset = reference_at_kinect_frames(mocap, t_mocap, t_kin, frame)
+    assert list(np.flatnonzero(~valid)) == [5, 7, 9]
+    assert np.isnan(ref[[5, 7, 9]]).all() and np.isfinite(ref[valid]).all()
+    np.testing.assert_array_equal(ref[3], mocap[frame[3]])
+    assert offset[9] == pytest.approx(100.0)
+    ref_i, valid_i, _ = reference_at_kinect_frames(mocap, t_mocap, t_kin, frame,
+                                                   method="interpolate")
+    np.testing.assert_allclose(ref_i[3], mocap[frame[3]], atol=1e-9)   # on a mocap sample

@@ -1,0 +1,437 @@
+"""Import of the authors' published extended MHAD (FORMATS.md §3) and its figures.
+
+The first half writes tiny releases in the release's layout with scipy/numpy; the second half
+uses the real two-subject sample under ../shared/data (skipped when absent) and checks the
+release's relations and figures independently from the raw files.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import scipy.io as sio
+from conftest import shared_data
+
+import mhad_ext
+from mhad_ext.compare import compare
+from mhad_ext.errors import InputError
+from mhad_ext.io.published import discover_published, read_mat_positions, read_npz_positions
+from mhad_ext.published import import_published, run
+from mhad_ext.shards.manifest import Manifest
+from mhad_ext.shards.store import content_hash, file_sha256, validate_shard
+from mhad_ext.skeletons import MHAD16
+
+FRONT = "mhad_d_mocap_published_front"
+REAR = "mhad_d_mocap_published_rear"
+
+
+# ------------------------------------------------------------------ a tiny release, written here
+
+def ae_frame(world):
+    """The release's autoencoder frame, written out independently: X, Z minus joint 0 per frame,
+    Y minus the sequence's lowest mocap Y."""
+    out = world.copy()
+    out[..., 0] -= world[:, :1, 0]
+    out[..., 2] -= world[:, :1, 2]
+    return out
+
+
+def with_phantom(x):
+    return np.concatenate([np.zeros((x.shape[0], 1, 3)), x], axis=1)
+
+
+def write_release(root: Path, ids=("S01_A01_R01", "S01_A02_R01", "S02_A01_R03"),
+                  frames=(12, 15, 9), extra_mocap=(0, 4, 0), seed=0):
+    """Front and rear folders of a release; returns the arrays the import must reproduce."""
+    rng = np.random.default_rng(seed)
+    dirs = {k: root / k for k in ("Front-Facing/D-Mocap", "Front-Facing/Mocap",
+                                  "Front-Facing/dataForAutoencoder/D-Mocap",
+                                  "Front-Facing/dataForAutoencoder/Mocap",
+                                  "Rear-Facing/D-Mocap", "Rear-Facing/Mocap")}
+    for d in dirs.values():
+        d.mkdir(parents=True, exist_ok=True)
+    truth = {}
+    for seq_id, n, extra in zip(ids, frames, extra_mocap):
+        mocap_world = rng.normal(0, 300, (n + extra, 16, 3)) + [500.0, 900.0, 300.0]
+        kin_world = mocap_world[:n] + rng.normal(0, 40, (n, 16, 3))
+        floor = mocap_world[:n, :, 1].min()
+        mocap_ae = ae_frame(mocap_world[:n])
+        mocap_ae[..., 1] -= floor
+        kin_ae = ae_frame(kin_world)
+        kin_ae[..., 1] -= floor
+        sio.savemat(dirs["Front-Facing/D-Mocap"] / f"K1_kinect_{seq_id}.mat",
+                    {"frontKinect": kin_ae[..., [2, 0, 1]]})          # stored as (z, x, y)
+        stem = f"K1_mocap_{seq_id}"
+        sio.savemat(dirs["Front-Facing/Mocap"] / f"{stem}.mat", {stem: mocap_world})
+        np.savez(dirs["Front-Facing/dataForAutoencoder/D-Mocap"] / f"K1_{seq_id}_kinect.npz",
+                 data=with_phantom(kin_ae))
+        np.savez(dirs["Front-Facing/dataForAutoencoder/Mocap"] / f"K1_{seq_id}_mocap_anim.npz",
+                 data=with_phantom(mocap_ae))
+        rear_mocap = mocap_world[:n] + [3.0, 0.0, -2.0]
+        rear_kin = rear_mocap + rng.normal(0, 300, (n, 16, 3))
+        sio.savemat(dirs["Rear-Facing/D-Mocap"] / f"K2_kinect_{seq_id}.mat", {"rearKinect": rear_kin})
+        sio.savemat(dirs["Rear-Facing/Mocap"] / f"K2_mocap_{seq_id}.mat", {"rearMocap": rear_mocap})
+        truth[seq_id] = {"front": (kin_ae, mocap_ae, mocap_world[:n], floor, extra),
+                         "rear": (rear_kin, rear_mocap)}
+    return truth
+
+
+@pytest.fixture
+def release(tmp_path):
+    root = tmp_path / "MHAD-D-Mocap"
+    return root, write_release(root)
+
+
+def test_front_import_stores_the_autoencoder_frame_in_xyz(release, tmp_path):
+    root, truth = release
+    out = tmp_path / "out"
+    summary = import_published(root, out, "front")
+    assert (summary.imported, summary.skipped, summary.failed) == (3, 0, 0) and summary.ok
+    vdir = out / FRONT / "1.0.0"
+    assert Path(summary) == vdir
+    ds = mhad_ext.open_dataset(summary)
+    assert ds.ids == sorted(truth) and ds.name == FRONT and ds.stage == "published"
+    for seq_id, t in truth.items():
+        kin_ae, mocap_ae, mocap_world, floor, extra = t["front"]
+        seq = ds[seq_id]
+        np.testing.assert_array_equal(seq.positions, kin_ae.astype(np.float32))
+        np.testing.assert_array_equal(seq.arrays["reference"], mocap_ae.astype(np.float32))
+        np.testing.assert_array_equal(seq.arrays["mocap_world"], mocap_world.astype(np.float32))
+        assert seq.mask.all() and seq.arrays["reference_mask"].all()
+        np.testing.assert_array_equal(seq.time_s, np.arange(len(kin_ae)) / 30.0)
+        assert seq.fps == 30.0 and seq.units == "mm" and seq.reference == "reference"
+        assert seq.joint_names == MHAD16.joint_names and seq.parents == MHAD16.parents
+        assert "NOT the MHAD world frame" in seq.axes
+        a = seq.attrs
+        assert a["release_commit"] == "708ece7" and a["kinect"] == "K01"
+        assert a["mocap_trimmed_frames"] == extra and a["mocap_file_frames"] == len(kin_ae) + extra
+        assert a["floor_offset_mm"] == pytest.approx(floor)
+        assert a["subject"] == int(seq_id[1:3]) and a["repetition"] == int(seq_id[-2:])
+        assert "(z, x, y)" in a["conventions"]["axis_permutation"]
+        assert f"K1_kinect_{seq_id}.mat" in seq.source
+    man = Manifest.load(vdir)
+    assert man.final_stage == "published"
+    assert "708ece7" in man.data["release_notes"]["1.0.0"]
+    for seq_id, row in man.rows("published").items():
+        shard = vdir / row["shard"]
+        assert row["status"] == "ok" and row["sha256"] == file_sha256(shard)
+        assert row["size"] == shard.stat().st_size and validate_shard(shard, row["sha256"]) == []
+        seq = ds[seq_id]
+        assert row["content_hash"] == content_hash(seq.arrays)
+        assert row["n_frames"] == len(truth[seq_id]["front"][0])
+        assert row["meta"] == {"subject": seq.subject, "action": seq.action,
+                               "repetition": seq.repetition, "kinect": "K01"}
+        assert row["stats"]["positions"]["mean"] == pytest.approx(
+            float(truth[seq_id]["front"][0].mean()), abs=1e-3)
+
+
+def test_rear_import_stays_in_the_world_frame(release, tmp_path):
+    root, truth = release
+    ds = mhad_ext.open_dataset(import_published(root, tmp_path / "out", "rear"))
+    assert ds.name == REAR and len(ds) == 3
+    for seq_id, t in truth.items():
+        rear_kin, rear_mocap = t["rear"]
+        seq = ds[seq_id]
+        np.testing.assert_array_equal(seq.positions, rear_kin.astype(np.float32))
+        np.testing.assert_array_equal(seq.arrays["reference"], rear_mocap.astype(np.float32))
+        assert seq.axes.startswith("MHAD world") and seq.attrs["kinect"] == "K02"
+        assert "mocap_world" not in seq.arrays
+
+
+def test_reimport_skips_touches_nothing_else_and_redoes_only_a_changed_file(release, tmp_path):
+    root, truth = release
+    out = tmp_path / "out"
+    import_published(root, out, "front", only="S01_*")
+    vdir = out / FRONT / "1.0.0"
+    (vdir / "my_notes.txt").write_text("keep me")
+    first = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in (vdir / "published").iterdir()}
+    s = import_published(root, out, "front")
+    assert (s.imported, s.skipped, s.failed) == (1, 2, 0)
+    for name, (mtime, data) in first.items():
+        p = vdir / "published" / name
+        assert p.stat().st_mtime_ns == mtime and p.read_bytes() == data
+    assert (vdir / "my_notes.txt").read_text() == "keep me"
+    # change one source file: only that sequence is imported again
+    kin_ae = truth["S01_A02_R01"]["front"][0] + 1.0
+    sio.savemat(root / "Front-Facing/D-Mocap/K1_kinect_S01_A02_R01.mat",
+                {"frontKinect": kin_ae[..., [2, 0, 1]]})
+    np.savez(root / "Front-Facing/dataForAutoencoder/D-Mocap/K1_S01_A02_R01_kinect.npz",
+             data=with_phantom(kin_ae))
+    s = import_published(root, out, "front")
+    assert (s.imported, s.skipped, s.failed) == (1, 2, 0)
+    np.testing.assert_array_equal(mhad_ext.open_dataset(vdir)["S01_A02_R01"].positions,
+                                  kin_ae.astype(np.float32))
+    # a shard written just before a kill (no manifest row) is adopted, not rewritten
+    man = Manifest.load(vdir)
+    del man.data["stages"]["published"]["sequences"]["S02_A01_R03"]
+    man.save()
+    s = import_published(root, out, "front")
+    assert (s.imported, s.skipped) == (0, 3)
+    assert Manifest.load(vdir).row("published", "S02_A01_R03")["status"] == "ok"
+
+
+def test_bad_files_fail_alone_naming_the_file(release, tmp_path, capsys):
+    root, _ = release
+    truncated = root / "Front-Facing/D-Mocap/K1_kinect_S01_A01_R01.mat"
+    truncated.write_bytes(truncated.read_bytes()[:300])
+    wrong = root / "Front-Facing/dataForAutoencoder/Mocap/K1_S01_A02_R01_mocap_anim.npz"
+    np.savez(wrong, positions=np.zeros((15, 17, 3)))
+    out = tmp_path / "out"
+    s = import_published(root, out, "front")
+    assert (s.imported, s.failed) == (1, 2) and not s.ok
+    reasons = {sid: (path, reason) for sid, path, reason in s.failures}
+    assert reasons["S01_A01_R01"][0] == str(truncated)
+    assert "K1_kinect_S01_A01_R01.mat" in reasons["S01_A01_R01"][1]
+    assert "'frontKinect'" in reasons["S01_A01_R01"][1] and "(T, 16, 3)" in reasons["S01_A01_R01"][1]
+    assert reasons["S01_A02_R01"][0] == str(wrong)
+    assert "expected key 'data'" in reasons["S01_A02_R01"][1]
+    assert "found ['positions']" in reasons["S01_A02_R01"][1]
+    assert "(T, 17, 3)" in reasons["S01_A02_R01"][1]
+    rows = Manifest.load(out / FRONT / "1.0.0").rows("published")
+    assert rows["S01_A01_R01"]["status"] == "failed"
+    assert rows["S01_A01_R01"]["error_path"] == str(truncated)
+    assert mhad_ext.open_dataset(out / FRONT / "1.0.0").ids == ["S02_A01_R03"]
+    args = argparse.Namespace(root=str(root), out=str(out), facing="front", only=None)
+    assert run(args) == 1
+    assert "FAILED S01_A01_R01" in capsys.readouterr().out
+    # the rear files are intact, so the rear import succeeds
+    assert run(argparse.Namespace(root=str(root), out=str(out), facing="rear", only=None)) == 0
+
+
+def test_wrong_mat_variable_and_shape_are_named(tmp_path):
+    p = tmp_path / "K2_mocap_S01_A01_R01.mat"
+    sio.savemat(p, {"frontMocap": np.zeros((5, 16, 3))})
+    with pytest.raises(InputError) as e:
+        read_mat_positions(p, "rearMocap")
+    assert e.value.path == str(p)
+    assert "expected variable 'rearMocap'" in str(e.value) and "found ['frontMocap']" in str(e.value)
+    sio.savemat(p, {"rearMocap": np.zeros((5, 17, 3))})
+    with pytest.raises(InputError, match=r"shape \(5, 17, 3\).*expected \(T, 16, 3\)"):
+        read_mat_positions(p, "rearMocap")
+
+
+def test_pickled_npz_is_refused(tmp_path):
+    p = tmp_path / "K1_S01_A01_R01_kinect.npz"
+    np.savez(p, data=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(InputError, match="never unpickled") as e:
+        read_npz_positions(p)
+    assert e.value.path == str(p)
+
+
+def write_mat73(path: Path, name: str, array: np.ndarray) -> None:
+    """A MATLAB v7.3 file: HDF5 with a 512-byte user block holding the MATLAB header; MATLAB
+    stores column-major, so the dataset holds the array with its axes reversed."""
+    with h5py.File(path, "w", userblock_size=512) as f:
+        d = f.create_dataset(name, data=np.transpose(array))
+        d.attrs["MATLAB_class"] = np.bytes_("double")
+    text = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Thu Jun 16 15:23:23 2022 HDF5 schema 1.00 ."
+    header = text.ljust(116, b" ") + b"\x00" * 8 + b"\x00\x02IM"
+    with open(path, "r+b") as f:
+        f.write(header)
+
+
+def test_mat73_is_read_with_h5py(tmp_path):
+    from scipy.io.matlab import matfile_version
+
+    x = np.random.default_rng(1).normal(0, 100, (7, 16, 3))
+    p = tmp_path / "K1_kinect_S01_A01_R01.mat"
+    write_mat73(p, "frontKinect", x)
+    assert matfile_version(str(p))[0] == 2
+    with pytest.raises(NotImplementedError):
+        sio.loadmat(p)                        # scipy cannot, so the h5py path is needed
+    np.testing.assert_array_equal(read_mat_positions(p, "frontKinect"), x)
+    with pytest.raises(InputError, match=r"expected variable 'rearKinect'.*found \['frontKinect'\]"):
+        read_mat_positions(p, "rearKinect")
+
+
+def test_inconsistent_release_files_fail_the_sequence(release, tmp_path):
+    root, truth = release
+    kin_ae = truth["S01_A01_R01"]["front"][0]
+    np.savez(root / "Front-Facing/dataForAutoencoder/D-Mocap/K1_S01_A01_R01_kinect.npz",
+             data=with_phantom(kin_ae + [0.0, 0.0, 5.0]))
+    (root / "Front-Facing/dataForAutoencoder/Mocap/K1_S02_A01_R03_mocap_anim.npz").unlink()
+    s = import_published(root, tmp_path / "out", "front")
+    reasons = {sid: (path, reason) for sid, path, reason in s.failures}
+    assert set(reasons) == {"S01_A01_R01", "S02_A01_R03"} and s.imported == 1
+    assert reasons["S01_A01_R01"][0].endswith("K1_kinect_S01_A01_R01.mat")
+    assert "by up to 5 mm" in reasons["S01_A01_R01"][1]
+    assert reasons["S02_A01_R03"][0].endswith(
+        "dataForAutoencoder/Mocap/K1_S02_A01_R03_mocap_anim.npz")
+    assert "file missing" in reasons["S02_A01_R03"][1]
+
+
+def test_discovery_ignores_case(release, tmp_path):
+    root, _ = release
+    for p in sorted(root.rglob("*"), key=lambda p: -len(p.parts)):
+        p.rename(p.with_name(p.name.lower()))
+    found = discover_published(root, "front")
+    assert sorted(found) == ["S01_A01_R01", "S01_A02_R01", "S02_A01_R03"]
+    assert found["S01_A02_R01"].files["mocap_mat"] == "front-facing/mocap/k1_mocap_s01_a02_r01.mat"
+    # the Front Mocap variable keeps its original case; it is matched case-insensitively
+    s = import_published(root, tmp_path / "out", "front")
+    assert (s.imported, s.failed) == (3, 0)
+    with pytest.raises(InputError, match="no rear-facing folder"):
+        discover_published(root / "front-facing", "rear")
+
+
+# ------------------------------------------------------------------ the real two-subject sample
+
+PUBLISHED = {"mean_mm": 94.7, "median_mm": 37.0, "frac_over": 0.065,
+             "joint_medians_mm": [9, 24, 26, 26, 36, 26, 28, 29, 39, 39, 35, 46, 63, 57, 73, 97]}
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return shared_data("mhad-d-mocap-dev")
+
+
+@pytest.fixture(scope="module")
+def imported(sample, tmp_path_factory):
+    out = tmp_path_factory.mktemp("published")
+    front = import_published(sample, out, "front")
+    rear = import_published(sample, out, "rear")
+    assert front.ok and rear.ok and front.imported == rear.imported == 110
+    return front.version_dir, rear.version_dir
+
+
+def sample_ids(sample: Path) -> list[str]:
+    return sorted(re.search(r"S\d\d_A\d\d_R\d\d", p.name).group(0)
+                  for p in (sample / "Front-Facing/D-Mocap").glob("K1_kinect_*.mat"))
+
+
+def raw_front(sample: Path, seq_id: str):
+    fk = sio.loadmat(sample / f"Front-Facing/D-Mocap/K1_kinect_{seq_id}.mat")["frontKinect"]
+    stem = f"K1_mocap_{seq_id}"
+    fm = sio.loadmat(sample / f"Front-Facing/Mocap/{stem}.mat")[stem]
+    with np.load(sample / f"Front-Facing/dataForAutoencoder/D-Mocap/K1_{seq_id}_kinect.npz") as z:
+        ak = z["data"]
+    with np.load(sample / f"Front-Facing/dataForAutoencoder/Mocap/K1_{seq_id}_mocap_anim.npz") as z:
+        am = z["data"]
+    return fk, fm, ak, am
+
+
+def raw_rear(sample: Path, seq_id: str):
+    rk = sio.loadmat(sample / f"Rear-Facing/D-Mocap/K2_kinect_{seq_id}.mat")["rearKinect"]
+    rm = sio.loadmat(sample / f"Rear-Facing/Mocap/K2_mocap_{seq_id}.mat")["rearMocap"]
+    return rk, rm
+
+
+def test_sample_relations_of_formats_md_hold(sample):
+    """FORMATS.md §3 on the raw files: .mat = npz[:, 1:] as (z, x, y); autoencoder Mocap = Front
+    Mocap[:T] root-centred in X, Z and floored in Y; no NaN; MHAD16 bone lengths plausible."""
+    ids = sample_ids(sample)
+    assert len(ids) == 110
+    longer = 0
+    for seq_id in ids:
+        fk, fm, ak, am = raw_front(sample, seq_id)
+        t = fk.shape[0]
+        assert fk.shape == (t, 16, 3) and ak.shape == am.shape == (t, 17, 3)
+        assert not np.any(ak[:, 0]) and not np.any(am[:, 0])
+        np.testing.assert_array_equal(fk, ak[:, 1:][..., [2, 0, 1]])
+        assert fm.shape[0] >= t
+        longer += fm.shape[0] > t
+        expected = fm[:t].copy()
+        expected[..., 0] -= fm[:t, :1, 0]
+        expected[..., 2] -= fm[:t, :1, 2]
+        expected[..., 1] -= fm[:t, :, 1].min()
+        np.testing.assert_allclose(am[:, 1:], expected, rtol=0, atol=1e-9)
+        # the D-Mocap is centred on its own root, not on the mocap's
+        assert not np.any(ak[:, 1, [0, 2]])
+        rk, rm = raw_rear(sample, seq_id)
+        assert rk.shape == rm.shape and rk.shape[1:] == (16, 3)
+        assert not np.isnan(fk).any() and not np.isnan(rk).any() and not np.isnan(rm).any()
+    # FORMATS.md: 44 of 659 front Mocap .mat files are longer; none of them is in S01-S02
+    assert longer == 0
+    # joint order: the mocap's femurs (hip→knee) and shins are the long bones, ~400 mm
+    _, fm, _, _ = raw_front(sample, "S01_A01_R01")
+    bones = MHAD16.bone_lengths_mm(fm).mean(axis=0)
+    femur = [i for i, (c, p) in enumerate(MHAD16.bones()) if (c, p) in ((2, 1), (6, 5))]
+    assert all(350 < bones[i] < 500 for i in femur)
+
+
+def independent_front_errors(sample: Path):
+    """Per joint sample distances (N, 16) computed from the raw files alone: Front D-Mocap .mat
+    with (z, x, y) undone against the autoencoder Mocap npz (joint 0 dropped)."""
+    errors = []
+    for seq_id in sample_ids(sample):
+        fk, _fm, _ak, am = raw_front(sample, seq_id)
+        dmocap = np.stack([fk[..., 1], fk[..., 2], fk[..., 0]], axis=-1)
+        errors.append(np.sqrt(((dmocap - am[:, 1:]) ** 2).sum(axis=-1)))
+    return np.concatenate(errors)
+
+
+def assert_report_matches(report, err: np.ndarray):
+    n = err.shape[0]
+    assert report.overall.n_samples == err.size and report.overall.n_frames == n
+    np.testing.assert_allclose(report.overall.mean_mm, err.mean(), rtol=1e-6)
+    np.testing.assert_allclose(report.overall.median_mm, np.median(err), rtol=1e-6)
+    assert abs(report.overall.frac_over - (err > 200).mean()) <= 2 / err.size
+    for j, s in enumerate(report.per_joint):
+        assert s.n_frames == n
+        np.testing.assert_allclose(s.mean_mm, err[:, j].mean(), rtol=1e-6)
+        np.testing.assert_allclose(s.median_mm, np.median(err[:, j]), rtol=1e-6, atol=1e-4)
+        assert abs(s.frac_over - (err[:, j] > 200).mean()) <= 2 / n
+        np.testing.assert_allclose(s.rmse_mm, np.sqrt((err[:, j] ** 2).mean() / 3), rtol=1e-6)
+
+
+def test_sample_figures_from_shards_equal_the_raw_files(sample, imported):
+    front_dir, _ = imported
+    report = compare(front_dir, front_dir, field_b="reference")
+    err = independent_front_errors(sample)
+    assert_report_matches(report, err)
+    assert report.joint_names == MHAD16.joint_names and len(report.sequences) == 110
+    # "root-relative" in the published figures is the autoencoder frame: X and Z relative to
+    # each skeleton's own root, Y not. Subtracting joint 0 in all three axes makes joint 0's
+    # error exactly 0, but the release reports a 9 mm median for it; ours is the Y gap alone.
+    assert abs(report.per_joint[0].median_mm - PUBLISHED["joint_medians_mm"][0]) < 3
+    assert report.per_joint[0].rmse_xyz_mm[0] == 0 and report.per_joint[0].rmse_xyz_mm[2] == 0
+    json.loads(report.to_json())
+    print("\nsample front (S01-S02) vs published full set:\n" + report.format())
+
+
+def test_sample_rear_figures_and_world_frame(sample, imported):
+    _, rear_dir = imported
+    report = compare(rear_dir, rear_dir, field_b="reference")
+    errs, heights, neck_gaps = [], [], []
+    neck = MHAD16.index("Neck")
+    for seq_id in sample_ids(sample):
+        rk, rm = raw_rear(sample, seq_id)
+        errs.append(np.sqrt(((rk - rm) ** 2).sum(axis=-1)))
+        heights.append(rm[..., 1].min())
+        neck_gaps.append(np.median(rk[:, neck, 1]) - np.median(rm[:, neck, 1]))
+    assert_report_matches(report, np.concatenate(errs))
+    ds = mhad_ext.open_dataset(rear_dir)
+    seq = ds["S01_A01_R01"]
+    rk, rm = raw_rear(sample, "S01_A01_R01")
+    np.testing.assert_array_equal(seq.positions, rk.astype(np.float32))
+    # world frame, Y up: the mocap never goes below the floor, its Neck is ~1.3 m up, and the
+    # D-Mocap's Neck height agrees with it in every sequence (its hips and legs do not: the rear
+    # set is poor below the waist, e.g. hips up to 0.6 m too high)
+    assert min(heights) > 0
+    assert 1200 < np.median(seq.arrays["reference"][:, neck, 1]) < 1700
+    assert max(abs(g) for g in neck_gaps) < 100
+    print("\nsample rear (S01-S02):\n" + report.format())
+
+
+def test_sample_opens_like_built_data(sample, imported):
+    front_dir, _ = imported
+    ds = mhad_ext.open_dataset(front_dir)
+    assert len(ds) == 110 and ds.version == "1.0.0" and ds.ids == sample_ids(sample)
+    lengths = {r["n_frames"] for r in Manifest.load(front_dir).rows("published").values()}
+    assert sum(r["n_frames"] for r in Manifest.load(front_dir).rows("published").values()) \
+        == sum(sio.loadmat(sample / f"Front-Facing/D-Mocap/K1_kinect_{i}.mat")["frontKinect"]
+               .shape[0] for i in ds.ids)
+    assert min(lengths) >= 30
+    for seq_id in ("S01_A01_R01", "S02_A11_R05"):
+        seq = ds[seq_id]
+        fk = raw_front(sample, seq_id)[0]
+        assert seq.n_frames == fk.shape[0] and seq.units == "mm"
+        assert seq.joint_names == MHAD16.joint_names and seq.parents == MHAD16.parents
+    assert len(ds.filter(subject=2, action=[1, 4])) == 10
+    df = ds.filter(ids=["S01_A01_R01"]).to_dataframe()
+    assert len(df) == ds["S01_A01_R01"].n_frames * 16 and df["valid"].all()
