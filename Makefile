@@ -11,7 +11,7 @@ export MHAD_EXT_CACHE ?= $(CURDIR)/.cache
 
 RAW_ARG := $(if $(MHAD_ROOT),--raw-root $(MHAD_ROOT),)
 
-.PHONY: install system-deps mhad-extended test bench lint clean distclean
+.PHONY: install system-deps mhad-extended card test bench lint clean distclean
 
 install: system-deps $(VENV)/.installed
 
@@ -41,6 +41,10 @@ $(VENV)/.installed: pyproject.toml
 
 mhad-extended: install
 	$(VENV)/bin/mhad_ext build $(RAW_ARG) --out $(OUT) --workers $(WORKERS)
+
+# Regenerate the committed DATASET_CARD.md from the default build.
+card: mhad-extended
+	$(VENV)/bin/mhad_ext card $$($(PY) -c "from mhad_ext.pipeline.config import load_pipeline as l; c = l(); print('$(OUT)/' + c.dataset + '/' + c.version)") --out DATASET_CARD.md
 
 test: install
 	$(PY) -m pytest -q

@@ -85,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check-raw", help="report what a raw MHAD copy lacks")
     c.add_argument("--raw-root", required=True)
 
+    k = sub.add_parser("card", help="write DATASET_CARD.md from a dataset version's manifest")
+    k.add_argument("path", help="OUT/<dataset>/<version>")
+    k.add_argument("--out", default="DATASET_CARD.md", help="file to write (- for stdout)")
+
     from . import compare, published
 
     published.add_arguments(sub.add_parser(
@@ -311,6 +315,19 @@ def cmd_check_raw(args) -> int:
     return 0 if report.ok else 1
 
 
+def cmd_card(args) -> int:
+    from .atomic import write_text_atomic
+    from .report.card import render_card
+
+    text = render_card(args.path)
+    if args.out == "-":
+        print(text)
+    else:
+        write_text_atomic(args.out, text)
+        print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_import_published(args) -> int:
     from .published import run
 
@@ -325,4 +342,4 @@ def cmd_compare(args) -> int:
 
 COMMANDS = {"build": cmd_build, "status": cmd_status, "validate": cmd_validate,
             "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw,
-            "import-published": cmd_import_published, "compare": cmd_compare}
+            "import-published": cmd_import_published, "compare": cmd_compare, "card": cmd_card}

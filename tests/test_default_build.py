@@ -43,3 +43,13 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     assert f"mhad_extended {config.version}" in text and "6 sequences" in text
     assert "BODY_25" in text or "Nose" in text
     assert main(["validate", str(tmp_path)]) == 0
+    # the committed DATASET_CARD.md is the card of this build (`make card` regenerates it)
+    from mhad_ext.report.card import render_card
+
+    card = render_card(version_dir)
+    for section in ("## Dataset summary", "## Dataset structure", "## How each stage",
+                    "as the paper's Table 1", "## Known issues", "## Versioning",
+                    "## Integrity", "## Licences and citation"):
+        assert section in card
+    if built["environment"] == expected["environment"]:
+        assert (REPO / "DATASET_CARD.md").read_text() == card

@@ -311,6 +311,18 @@ class Build:
                     raw=item.raw, out_path=str(item.shard), dataset=self.config.dataset,
                     dataset_version=self.config.version, plugins=tuple(self.config.plugins))
 
+    def _input_record(self) -> dict:
+        """What the raw input was, without its path: the synthetic tree's parameters, or not."""
+        meta = None if self.raw_root is None else self.raw_root / "synthetic.json"
+        if meta is not None and meta.is_file():
+            try:
+                m = json.loads(meta.read_text())
+                return {"kind": "synthetic", "generator_version": m.get("generator_version"),
+                        "key": m.get("key"), "params": m.get("params")}
+            except ValueError:
+                pass
+        return {"kind": "raw data supplied by the user (not redistributed)"}
+
     def _write_manifest_header(self) -> None:
         d = self.manifest.data
         d["description"] = self.config.description
@@ -319,6 +331,7 @@ class Build:
                          "stages": list(self.config.stages),
                          "final_stage": self.config.final_stage,
                          "plugins": list(self.config.plugins)}
+        d["input"] = self._input_record()
         for s in self.stages:
             spec = get_stage(s)
             info = self.manifest.stage(s)

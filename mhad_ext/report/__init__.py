@@ -1,0 +1,1 @@
+"""Human-readable reports generated from manifests (dataset card, evaluation tables)."""
