@@ -11,7 +11,7 @@ export MHAD_EXT_CACHE ?= $(CURDIR)/.cache
 
 RAW_ARG := $(if $(MHAD_ROOT),--raw-root $(MHAD_ROOT),)
 
-.PHONY: install system-deps mhad-extended card test bench lint clean distclean
+.PHONY: install system-deps mhad-extended cmu-simulated card test bench lint clean distclean
 
 install: system-deps $(VENV)/.installed
 
@@ -41,6 +41,15 @@ $(VENV)/.installed: pyproject.toml
 
 mhad-extended: install
 	$(VENV)/bin/mhad_ext build $(RAW_ARG) --out $(OUT) --workers $(WORKERS)
+
+# The paper's four CMU conditions (AWGN 70 / 100 mm, drop-out 25 / 50 %), one dataset each:
+#   make cmu-simulated CMU_ROOT=/path/to/cmu  (ASF/AMC or BVH files, searched recursively)
+CMU_CONDITIONS := awgn70 awgn100 dropout25 dropout50
+cmu-simulated: install
+	@test -n "$(CMU_ROOT)" || { echo "set CMU_ROOT=/path/to/cmu (ASF/AMC or BVH files)"; exit 2; }
+	@for c in $(CMU_CONDITIONS); do \
+	  $(VENV)/bin/mhad_ext build --pipeline pipelines/cmu_$$c.toml --raw-root $(CMU_ROOT) --out $(OUT) --workers $(WORKERS) || exit 1; \
+	done
 
 # Regenerate the committed DATASET_CARD.md from the default build.
 card: mhad-extended

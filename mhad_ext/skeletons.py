@@ -8,6 +8,15 @@ the skeletons below, and every shard records the skeleton's joint names and pare
   End Sites, in file order (FORMATS.md §1). End Sites are named ``<parent>_Site``.
 - ``MHAD16``: the 16 joints shared by BODY_25 and the MHAD mocap skeleton, in the order of the
   authors' published release (FORMATS.md §3, where the order is inferred from bone lengths).
+- ``CMU31``: the 31 segments of a CMU ASF skeleton (FORMATS.md §4), root first, then the bones in
+  depth-first order of the ASF ``:hierarchy`` (the order of the CMU BVH conversions). A bone's
+  position is where the bone *ends* (the root: the root position), so ``lfemur`` is the knee.
+- ``CMU21``: the simplified 21-joint CMU model of Holden et al. (2015, 2016), and ``CMU21P``: the
+  same with the phantom joint (the root projected to the floor, y = 0) first: 22 joints, the
+  input of the paper's autoencoder. ``MHAD16P``: the phantom plus MHAD16 (17 joints), the layout
+  of the published release's ``dataForAutoencoder`` files (FORMATS.md §3).
+- ``CMU31_TO_CMU21P`` and ``CMU31_TO_MHAD16P``: per target joint, the CMU31 joint it is read from
+  (``None`` for the phantom).
 """
 from __future__ import annotations
 
@@ -104,3 +113,71 @@ def get_skeleton(name: str) -> Skeleton:
         return SKELETONS[name]
     except KeyError:
         raise KeyError(f"unknown skeleton {name!r}; known: {', '.join(SKELETONS)}") from None
+
+
+# --- CMU motion capture (FORMATS.md §4) --------------------------------------------------------
+CMU31 = Skeleton(
+    "CMU31",
+    ("root", "lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes",
+     "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes",
+     "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+     "lclavicle", "lhumerus", "lradius", "lwrist", "lhand", "lfingers", "lthumb",
+     "rclavicle", "rhumerus", "rradius", "rwrist", "rhand", "rfingers", "rthumb"),
+    (-1, 0, 1, 2, 3, 4,
+     0, 6, 7, 8, 9,
+     0, 11, 12, 13, 14, 15,
+     13, 17, 18, 19, 20, 21, 20,
+     13, 24, 25, 26, 27, 28, 27),
+)
+"""Read from ``01.asf`` (CMU subject 01): ``:hierarchy`` ``root lhipjoint rhipjoint lowerback``,
+``thorax lowerneck lclavicle rclavicle``, ``lwrist lhand lthumb``, ..., walked depth first."""
+
+CMU21 = Skeleton(
+    "CMU21",
+    ("Hips", "LHip", "LKnee", "LAnkle", "LToe", "RHip", "RKnee", "RAnkle", "RToe",
+     "Spine", "Chest", "Neck", "Head",
+     "LShoulder", "LElbow", "LWrist", "LHand", "RShoulder", "RElbow", "RWrist", "RHand"),
+    (-1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 11, 13, 14, 15, 11, 17, 18, 19),
+)
+"""Holden et al.'s 21 joints: indices 0, 2-5, 7-10, 12, 13, 15, 16, 18-20, 22, 25-27, 29 of the
+31-joint CMU BVH (Hips, LHipJoint, LeftUpLeg, ...), with his parents (the shoulders hang from the
+neck joint), as in the data preparation of "A deep learning framework for character motion
+synthesis and editing" (2016) and its public derivatives. A BVH joint sits where its ASF bone
+*starts*, so BVH index i is the end of the parent of CMU31 bone i: e.g. LKnee = end of lfemur."""
+
+PHANTOM = "Phantom"
+
+CMU21P = Skeleton(
+    "CMU21P",
+    (PHANTOM,) + CMU21.joint_names,
+    (-1,) + tuple(p + 1 if p >= 0 else 0 for p in CMU21.parents),
+)
+MHAD16P = Skeleton(
+    "MHAD16P",
+    (PHANTOM,) + MHAD16.joint_names,
+    (-1,) + tuple(p + 1 if p >= 0 else 0 for p in MHAD16.parents),
+)
+
+CMU31_TO_CMU21 = ("root", "lhipjoint", "lfemur", "ltibia", "lfoot",
+                  "rhipjoint", "rfemur", "rtibia", "rfoot",
+                  "lowerback", "upperback", "lowerneck", "upperneck",
+                  "lclavicle", "lhumerus", "lradius", "lhand",
+                  "rclavicle", "rhumerus", "rradius", "rhand")
+CMU31_TO_CMU21P: tuple[str | None, ...] = (None,) + CMU31_TO_CMU21
+
+CMU31_TO_MHAD16 = ("root", "lhipjoint", "lfemur", "ltibia", "lfoot",
+                   "rhipjoint", "rfemur", "rtibia", "rfoot",
+                   "thorax", "lclavicle", "lhumerus", "lradius",
+                   "rclavicle", "rhumerus", "rradius")
+"""MHAD16 from CMU31: the toe is the end of the foot bone (ball of the foot, as CMU21's LToe), and
+the neck is the end of the thorax, where both clavicles start (the base of the neck, where
+BODY_25 puts its Neck), not CMU21's mid-neck joint."""
+CMU31_TO_MHAD16P: tuple[str | None, ...] = (None,) + CMU31_TO_MHAD16
+
+CMU31_SUBSETS: dict[str, tuple[str | None, ...]] = {
+    "CMU31": CMU31.joint_names, "CMU21": CMU31_TO_CMU21, "CMU21P": CMU31_TO_CMU21P,
+    "MHAD16": CMU31_TO_MHAD16, "MHAD16P": CMU31_TO_MHAD16P,
+}
+"""Target skeleton name -> the CMU31 joint behind each target joint (None: the phantom)."""
+
+SKELETONS.update({s.name: s for s in (CMU31, CMU21, CMU21P, MHAD16P)})
