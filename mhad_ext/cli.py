@@ -85,6 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check-raw", help="report what a raw MHAD copy lacks")
     c.add_argument("--raw-root", required=True)
 
+    e = sub.add_parser("evaluate", help="run the enhancement methods on a dataset and write "
+                       "report.md, report.json and figures")
+    e.add_argument("path", help="a dataset (version folder) with a reference field")
+    e.add_argument("--stage", help="stage to evaluate (default: the final stage)")
+    e.add_argument("--methods", default=None, help="comma-separated (default: all)")
+    e.add_argument("--model", help="a trained autoencoder (mhad_ext train-ae) for ae, kf-a, "
+                   "tkf-a, tkf-r")
+    e.add_argument("--out", help="report folder (default: PATH/evaluation)")
+
     k = sub.add_parser("card", help="write DATASET_CARD.md from a dataset version's manifest")
     k.add_argument("path", help="OUT/<dataset>/<version>")
     k.add_argument("--out", default="DATASET_CARD.md", help="file to write (- for stdout)")
@@ -155,7 +164,13 @@ def cmd_build(args) -> int:
           f"from {build.raw_root} ({kind}, {args.workers} worker(s))")
     with executor(kind, args.workers, args.scheduler) as submit_all:
         summaries = build.run(submit_all, progress=not args.no_progress, executor_name=kind)
-    return _print_summary(summaries)
+    rc = _print_summary(summaries)
+    last = summaries[-1] if summaries else None
+    if last is not None and last.stage.startswith("evaluate") and (last.done or last.skipped):
+        from .evaluation import report_from_build
+
+        report_from_build(build.version_dir, last.stage)
+    return rc
 
 
 def _print_plan(plan, *, verbose: bool, verb: str) -> None:
@@ -315,6 +330,22 @@ def cmd_check_raw(args) -> int:
     return 0 if report.ok else 1
 
 
+def cmd_evaluate(args) -> int:
+    from .evaluation import DEFAULT_METHODS, evaluate_dataset
+
+    models = {}
+    if args.model:
+        from .enhance.autoencoder import MotionModel
+
+        models["ae"] = MotionModel.load(args.model)
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else DEFAULT_METHODS
+    r = evaluate_dataset(args.path, stage=args.stage, methods=methods, models=models,
+                         out_dir=args.out)
+    for name, why in r["skipped"].items():
+        print(f"skipped {name}: {why}")
+    return 0
+
+
 def cmd_card(args) -> int:
     from .atomic import write_text_atomic
     from .report.card import render_card
@@ -342,4 +373,5 @@ def cmd_compare(args) -> int:
 
 COMMANDS = {"build": cmd_build, "status": cmd_status, "validate": cmd_validate,
             "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw,
-            "import-published": cmd_import_published, "compare": cmd_compare, "card": cmd_card}
+            "import-published": cmd_import_published, "compare": cmd_compare, "card": cmd_card,
+            "evaluate": cmd_evaluate}

@@ -29,7 +29,7 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     row["stats"]["positions"]["mean"] += 1.0
     assert compare_manifests(built, tampered, exact=True)
     assert compare_manifests(built, tampered, exact=False)
-    assert open_dataset(version_dir).stage == config.final_stage == "debias"
+    assert open_dataset(version_dir).stage == config.final_stage == "evaluate"
     ds = open_dataset(version_dir, stage="mocap")
     seq = ds["S01_A02_R01"]
     assert seq.joint_names == MHAD_BVH.joint_names and seq.units == "mm" and seq.fps == 480.0
@@ -41,7 +41,7 @@ def test_default_build_matches_committed_manifest(tmp_path, capsys):
     assert main(["info", str(version_dir)]) == 0
     text = capsys.readouterr().out
     assert f"mhad_extended {config.version}" in text and "6 sequences" in text
-    assert "BODY_25" in text or "Nose" in text
+    assert "LWrist<-LElbow" in text and "mm" in text
     assert main(["validate", str(tmp_path)]) == 0
     # the committed DATASET_CARD.md is the card of this build (`make card` regenerates it)
     from mhad_ext.report.card import render_card

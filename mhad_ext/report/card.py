@@ -136,6 +136,24 @@ def render_card(version_dir: str | Path) -> str:
                                                                                          mean_mm))]),
                 ""]
 
+    if final and final.startswith("evaluate") and rows_final:
+        from ..evaluation import score
+        from ..skeletons import Skeleton
+        from ..stages.evaluate import scored_from_shards
+
+        seqs = [read_sequence(man.resolve(r["shard"])) for r in rows_final.values()]
+        results = score(scored_from_shards(seqs), Skeleton("card", seqs[0].joint_names,
+                                                           seqs[0].parents))
+        out += ["## Enhancement baselines on this build", "",
+                "Scored against the reference over samples valid in both (`mhad_ext evaluate` "
+                "writes the full report with the paper's numbers beside ours; runtimes are in "
+                "`evaluation/report.json`).", "",
+                _table(["method", "MPJPE (mm)", "RMSE per coordinate (mm)", "bone length error (mm)",
+                        "> 200 mm"],
+                       [[m, f"{r['mpjpe_mm']:.1f}", f"{r['rmse_coord_mm']:.1f}",
+                         f"{r['bone_error_mm']:.1f}", f"{100 * r['gross_fraction']:.1f} %"]
+                        for m, r in results.items()]), ""]
+
     out += ["## Known issues and limitations", "",
             "- `debias` estimates each joint's offset from the same frames it is evaluated on "
             "(as the paper does), so the final error is optimistic for unseen data.",

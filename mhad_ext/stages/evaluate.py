@@ -1,0 +1,76 @@
+"""Stages ``evaluate`` (after ``debias``) and ``evaluate_simulated`` (after ``simulate``): every
+enhancement method on every sequence, scored against the reference.
+
+Each shard keeps the input and its reference and adds one position field per method,
+``enh_<method>`` (mm), so the scores can be recomputed and other metrics added without rerunning
+the methods. The build then writes ``evaluation/report.md``, ``report.json`` and figures beside
+the manifest (see :mod:`mhad_ext.evaluation`). Methods that need a model run only when its path
+is given (``model`` for the autoencoder methods); otherwise they are listed as skipped.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from ..evaluation import EvalContext, Scored, run_methods
+from ..pipeline.stage import StageContext, StageSpec, register_stage
+from ..skeletons import Skeleton
+
+DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-r", "model": ""}
+PREFIX = "enh_"
+
+
+@lru_cache(maxsize=4)
+def _load_model(path: str, skeleton_name: str):
+    from ..enhance.autoencoder import MotionModel
+
+    return MotionModel.load(path)
+
+
+def _stage(ctx: StageContext):
+    seq = next(iter(ctx.inputs.values()))
+    p = ctx.params
+    skeleton = Skeleton("evaluated", seq.joint_names, seq.parents)
+    models = {"ae": _load_model(p["model"], "")} if p["model"] else {}
+    names = [m.strip() for m in p["methods"].split(",") if m.strip()]
+    outputs, seconds, skipped = run_methods(seq.positions, seq.mask,
+                                            EvalContext(seq.fps, skeleton, models), names)
+    fields = list(seq.position_fields)
+    for name, out in outputs.items():
+        f = PREFIX + name
+        valid = np.isfinite(out).all(-1)
+        seq.arrays[f] = np.where(valid[..., None], out, np.nan).astype(np.float32)
+        seq.arrays[f"{f}_mask"] = valid
+        fields.append(f)
+    seq.position_fields = tuple(fields)
+    seq.attrs["metrics"] = {"seconds": seconds, "skipped": skipped, "frames": seq.n_frames}
+    return seq
+
+
+def scored_from_shards(sequences) -> list[Scored]:
+    """Evaluation items rebuilt from evaluate-stage sequences (for the report)."""
+    items = []
+    for seq in sequences:
+        outputs = {f[len(PREFIX):]: seq.arrays[f].astype(np.float64)
+                   for f in seq.position_fields if f.startswith(PREFIX)}
+        items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,
+                            seq.reference_positions.astype(np.float64), seq.reference_mask,
+                            outputs, seq.attrs.get("metrics", {}).get("seconds", {})))
+    return items
+
+
+def _summarize(metrics):
+    skipped = {}
+    for m in metrics.values():
+        skipped.update(m.get("skipped", {}))
+    lines = ["report: evaluation/report.md beside the manifest (tables shaped like the paper's)"]
+    lines += [f"skipped {k}: {v}" for k, v in sorted(skipped.items())]
+    return lines
+
+
+for _name, _input in (("evaluate", "debias"), ("evaluate_simulated", "simulate")):
+    register_stage(StageSpec(_name, "1", DEFAULTS, _stage, inputs=(_input,), summarize=_summarize,
+                             path_params=("model",),
+                             description="enhancement baselines on every sequence, scored "
+                             "against the reference"))
