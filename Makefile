@@ -31,9 +31,15 @@ system-deps:
 # with opencv-contrib-python and pull in jax; the legacy Pose solution needs only these.
 POSE_DEPS := "protobuf>=4.25.3,<5" absl-py attrs flatbuffers "scikit-image>=0.21"
 
+# PyTorch (the autoencoder methods, `pip install "mhad-ext[enhance]"`) is installed only when
+# TORCH_SPEC names it, e.g. `make install TORCH_SPEC=torch==2.13.0` (CI does), because a plain
+# `torch` from PyPI is a multi-GB CUDA build; without it those methods are listed as skipped.
+TORCH_SPEC ?=
+
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	$(if $(TORCH_SPEC),$(PY) -m pip install -q "$(TORCH_SPEC)",)
 	$(PY) -m pip install -q -e ".[test,bench,lint]"
 	$(PY) -m pip install -q --no-deps mediapipe==0.10.14
 	$(PY) -m pip install -q $(POSE_DEPS)
