@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import median_filter
 
+from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.stages.debias import joint_bias_mm, remove_bias
 from mhad_ext.stages.hampel import hampel_filter
 from mhad_ext.stages.register import register_sequence
@@ -141,14 +142,7 @@ def main(argv=None):
                               "hampel": hampel_version, "cpus": os.cpu_count(),
                               "machine": platform.machine()}}
     print_table(report)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, RESULTS)
+    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS}")
 
 

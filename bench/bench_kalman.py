@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.enhance.kalman import (
     DEFAULT_Q_MM2_S3,
     DEFAULT_R_MM2,
@@ -219,14 +220,7 @@ def main(argv=None):
                               "scipy": version("scipy"), "filterpy": filterpy_version,
                               "cpus": os.cpu_count(), "machine": platform.machine()}}
     print_table(report)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, RESULTS)
+    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS}")
 
 

@@ -27,6 +27,7 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.camera import kinect_camera  # noqa: E402
 from mhad_ext.io.netpbm import read_pgm, write_pgm  # noqa: E402
 from mhad_ext.pose.lift import SAMPLERS, lift_sequence  # noqa: E402
@@ -154,14 +155,7 @@ def main(argv=None):
                               "opencv": cv2.__version__, "threads": 1, "cpus": os.cpu_count(),
                               "machine": platform.machine()}}
     print_table(report)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, RESULTS)
+    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS}")
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mhad_ext.errors import StageError
+from mhad_ext.stages.register import paired_points
 
 
 def joint_bias_mm(dmocap_mm, reference_mm, mask=None):
@@ -31,20 +32,7 @@ def joint_bias_mm(dmocap_mm, reference_mm, mask=None):
         NaN for a joint that has no frame valid in both (and in ``mask``): its bias is unknown,
         and :func:`remove_bias` leaves such a joint unchanged.
     """
-    src = np.asarray(dmocap_mm, dtype=np.float64)
-    tgt = np.asarray(reference_mm, dtype=np.float64)
-    if src.ndim != 3 or src.shape[2] != 3 or src.shape != tgt.shape:
-        raise StageError(f"joint_bias_mm: D-Mocap and reference must both be (T, J, 3) with the "
-                         f"same T and J; got {src.shape} and {tgt.shape}.",
-                         fix="synchronise and match the skeletons first.")
-    valid = np.isfinite(src).all(axis=2) & np.isfinite(tgt).all(axis=2)
-    if mask is not None:
-        mask = np.asarray(mask)
-        if mask.shape != src.shape[:2] or mask.dtype != bool:
-            raise StageError(f"joint_bias_mm: mask must be a bool array of shape "
-                             f"{src.shape[:2]} (frames, joints); got {mask.dtype} {mask.shape}.",
-                             fix="pass True for the points to use.")
-        valid &= mask
+    src, tgt, valid = paired_points(dmocap_mm, reference_mm, mask, who="joint_bias_mm")
     difference = np.where(valid[..., None], src - tgt, 0.0)
     n_frames = valid.sum(axis=0)  # (J,)
     offsets = np.full((src.shape[1], 3), np.nan)

@@ -138,7 +138,7 @@ def register_sequence(dmocap_mm, reference_mm, *, mask=None, trim_fraction: floa
         points, before and after), ``rms_after_used_mm`` (the same over the points of the final
         fit), ``n_refits`` trimmed refits run.
     """
-    src, tgt, valid = _valid_pairs(dmocap_mm, reference_mm, mask)
+    src, tgt, valid = paired_points(dmocap_mm, reference_mm, mask)
     if not 0.0 <= trim_fraction < 1.0:
         raise StageError(f"register_sequence: trim_fraction must be in [0, 1); got "
                          f"{trim_fraction!r}.", fix="use e.g. 0.2 to ignore the worst 20 %.")
@@ -196,7 +196,7 @@ def register_group(sequences, *, trim_fraction: float = 0.0, n_iter: int = 5):
     if not sequences:
         raise StageError("register_group: no sequences given.",
                          fix="pass at least one (dmocap, reference, mask) triple.")
-    pairs = [_valid_pairs(d, r, m) for d, r, m in sequences]
+    pairs = [paired_points(d, r, m) for d, r, m in sequences]
     n_joints = {p[0].shape[1] for p in pairs}
     if len(n_joints) != 1:
         raise StageError(f"register_group: sequences have different joint counts "
@@ -224,12 +224,13 @@ def _fit_checked(pts_src, pts_tgt):
     return _fit(pts_src, pts_tgt)
 
 
-def _valid_pairs(dmocap_mm, reference_mm, mask):
-    """float64 copies of both skeletons and the (T, J) mask of points finite in both."""
+def paired_points(dmocap_mm, reference_mm, mask=None, who: str = "register"):
+    """float64 copies of both skeletons and the (T, J) mask of points finite in both (and in
+    ``mask``); ``who`` names the caller in error messages."""
     src = np.asarray(dmocap_mm, dtype=np.float64)
     tgt = np.asarray(reference_mm, dtype=np.float64)
     if src.ndim != 3 or src.shape[2] != 3 or src.shape != tgt.shape:
-        raise StageError(f"register: D-Mocap and reference must both be (T, J, 3) with the same "
+        raise StageError(f"{who}: D-Mocap and reference must both be (T, J, 3) with the same "
                          f"T and J; got {src.shape} and {tgt.shape}.",
                          fix="synchronise the two skeletons (the sync stage) and map them to the "
                              "same joints (the match stage) first.")
@@ -237,7 +238,7 @@ def _valid_pairs(dmocap_mm, reference_mm, mask):
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape != src.shape[:2] or mask.dtype != bool:
-            raise StageError(f"register: mask must be a bool array of shape {src.shape[:2]} "
+            raise StageError(f"{who}: mask must be a bool array of shape {src.shape[:2]} "
                              f"(frames, joints); got {mask.dtype} {mask.shape}.",
                              fix="pass True for the points to use.")
         valid &= mask
