@@ -110,6 +110,16 @@ class Scored:
     seconds: dict = field(default_factory=dict)
 
 
+def filter_params_for(attrs: dict, params: dict | None = None) -> dict:
+    """Filter parameters for a sequence: the known measurement noise of a simulated corruption
+    (r = σ², the model knowledge a filter designer has) unless ``params`` set r explicitly."""
+    out = dict(params or {})
+    sigma = (attrs.get("corruption") or {}).get("sigma_mm")
+    if sigma and "r" not in out:
+        out["r"] = float(sigma) ** 2
+    return out
+
+
 def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:
     """(outputs, seconds, skipped reasons) of the methods ``names`` on one sequence."""
     _load_optional_methods()
@@ -387,7 +397,7 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
         skeleton = skeleton or Skeleton(f"{ds.name}:{seq.n_joints}", seq.joint_names, seq.parents)
         attrs = attrs or seq.attrs
         ctx = EvalContext(fps=seq.fps, skeleton=skeleton, models=models or {},
-                          params=params or {})
+                          params=filter_params_for(seq.attrs, params))
         outputs, seconds, skip = run_methods(seq.positions, seq.mask, ctx, methods)
         skipped.update(skip)
         items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,

@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..evaluation import EvalContext, Scored, run_methods
+from ..evaluation import EvalContext, Scored, filter_params_for, run_methods
 from ..pipeline.stage import StageContext, StageSpec, register_stage
 from ..skeletons import Skeleton
 
@@ -35,7 +35,9 @@ def _stage(ctx: StageContext):
     models = {"ae": _load_model(p["model"], "")} if p["model"] else {}
     names = [m.strip() for m in p["methods"].split(",") if m.strip()]
     outputs, seconds, skipped = run_methods(seq.positions, seq.mask,
-                                            EvalContext(seq.fps, skeleton, models), names)
+                                            EvalContext(seq.fps, skeleton, models,
+                                                        params=filter_params_for(seq.attrs)),
+                                            names)
     fields = list(seq.position_fields)
     for name, out in outputs.items():
         f = PREFIX + name
