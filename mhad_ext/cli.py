@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--methods", default=None, help="comma-separated (default: all)")
     e.add_argument("--model", help="a trained autoencoder (mhad_ext train-ae) for ae, kf-a, "
                    "tkf-a, tkf-r")
+    e.add_argument("--brace-model", help="a trained BRACE model for the brace method")
+    e.add_argument("--cross-subject", action="store_true", help="train BRACE per subject on "
+                   "the other subjects' pairs (the model never sees the evaluated subject)")
     e.add_argument("--out", help="report folder (default: PATH/evaluation)")
 
     k = sub.add_parser("card", help="write DATASET_CARD.md from a dataset version's manifest")
@@ -99,6 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--out", default="DATASET_CARD.md", help="file to write (- for stdout)")
 
     from . import compare, published
+
+    try:
+        from .enhance import autoencoder
+    except ImportError:           # PyTorch is an optional extra
+        autoencoder = None
+    t = sub.add_parser("train-ae", help="train the convolutional autoencoder on clean mocap")
+    if autoencoder is not None:
+        autoencoder.add_arguments(t)
 
     published.add_arguments(sub.add_parser(
         "import-published", help="import the authors' published extended MHAD into shards"))
@@ -330,6 +341,15 @@ def cmd_check_raw(args) -> int:
     return 0 if report.ok else 1
 
 
+def cmd_train_ae(args) -> int:
+    try:
+        from .enhance.autoencoder import run
+    except ImportError:
+        print('error: train-ae needs PyTorch: pip install "mhad-ext[enhance]"', file=sys.stderr)
+        return 2
+    return run(args)
+
+
 def cmd_evaluate(args) -> int:
     from .evaluation import DEFAULT_METHODS, evaluate_dataset
 
@@ -338,9 +358,13 @@ def cmd_evaluate(args) -> int:
         from .enhance.autoencoder import MotionModel
 
         models["ae"] = MotionModel.load(args.model)
+    if args.brace_model:
+        from .enhance.ours import load_brace
+
+        models["brace"] = load_brace(args.brace_model)
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else DEFAULT_METHODS
     r = evaluate_dataset(args.path, stage=args.stage, methods=methods, models=models,
-                         out_dir=args.out)
+                         out_dir=args.out, cross_subject=args.cross_subject)
     for name, why in r["skipped"].items():
         print(f"skipped {name}: {why}")
     return 0
@@ -374,4 +398,4 @@ def cmd_compare(args) -> int:
 COMMANDS = {"build": cmd_build, "status": cmd_status, "validate": cmd_validate,
             "info": cmd_info, "synth": cmd_synth, "check-raw": cmd_check_raw,
             "import-published": cmd_import_published, "compare": cmd_compare, "card": cmd_card,
-            "evaluate": cmd_evaluate}
+            "evaluate": cmd_evaluate, "train-ae": cmd_train_ae}

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import metrics
 from .enhance import kalman
+from .errors import MhadExtError
 from .skeletons import Skeleton
 
 # The paper's Table 2 (cm): corrupted / AE / TKF / KF-A / TKF-A / TKF-R per condition.
@@ -93,7 +94,18 @@ def _load_optional_methods() -> None:
             pass
 
 
-DEFAULT_METHODS = ("raw", "kf", "kf-rts", "tkf", "tkf-rts", "ae", "kf-a", "tkf-a", "tkf-r")
+DEFAULT_METHODS = ("raw", "kf", "kf-rts", "tkf", "tkf-rts", "ae", "kf-a", "tkf-a", "tkf-r",
+                   "brace-nomodel", "brace")
+
+
+def camera_centre_of(seq) -> np.ndarray | None:
+    """The camera centre (3,) mm in the sequence's frame, if its metadata tell it."""
+    try:
+        from .enhance.ours import camera_centre_for_sequence
+
+        return camera_centre_for_sequence(seq)
+    except (ImportError, ValueError):
+        return None
 
 
 @dataclass
@@ -131,10 +143,16 @@ def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:
             continue
         missing = [n for n in m.needs if n not in ctx.models]
         if missing:
-            skipped[name] = f"needs a trained {' and '.join(missing)} model (--model)"
+            how = {"ae": "--model (mhad_ext train-ae)", "brace": "--brace-model or --cross-subject"}
+            skipped[name] = (f"needs a trained {' and '.join(missing)} model ("
+                             + ", ".join(how.get(n, n) for n in missing) + ")")
             continue
         t0 = time.perf_counter()
-        out = np.asarray(m.run(np.asarray(x, np.float64), mask, ctx), dtype=np.float64)
+        try:
+            out = np.asarray(m.run(np.asarray(x, np.float64), mask, ctx), dtype=np.float64)
+        except (ValueError, MhadExtError) as e:   # cannot run on this data: say why, go on
+            skipped[name] = f"cannot run on this data: {e}"
+            continue
         seconds[name] = time.perf_counter() - t0
         outputs[name] = out
     return outputs, seconds, skipped
@@ -378,12 +396,39 @@ def report_from_build(version_dir: Path, stage: str, log=print) -> Path | None:
     return out
 
 
+def cross_subject_brace(ds, *, seed: int = 0, log=print) -> dict:
+    """Per subject, a BRACE model trained on every *other* subject's D-Mocap → mocap pairs."""
+    from .enhance import ours
+
+    seqs = list(ds)
+    subjects = sorted({s.subject for s in seqs if s.subject is not None})
+    if len(subjects) < 2:
+        return {}
+    models = {}
+    for test in subjects:
+        pairs = [(s.positions.astype(np.float64), s.reference_positions.astype(np.float64),
+                  s.mask & s.reference_mask) for s in seqs if s.subject != test]
+        train = next(s for s in seqs if s.subject != test)
+        log(f"training BRACE for subject {test} on {len(pairs)} sequences of the others")
+        models[test] = ours.train_brace(pairs, fps=train.fps, seed=seed,
+                                        camera_centre_mm=camera_centre_of(train))
+    return models
+
+
 def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
-                     out_dir=None, params=None, log=print) -> dict:
-    """Run ``methods`` on every sequence of the dataset at ``path`` and write the report."""
+                     out_dir=None, params=None, cross_subject=False, log=print) -> dict:
+    """Run ``methods`` on every sequence of the dataset at ``path`` and write the report.
+
+    With ``cross_subject``, BRACE is trained per subject on the other subjects' pairs (the
+    model never sees the subject it is evaluated on).
+    """
     from .dataset import open_dataset
 
     ds = open_dataset(path, stage=stage)
+    fold_models = {}
+    if cross_subject and "brace" in methods:
+        fold_models = {s: {**(models or {}), "brace": m}
+                       for s, m in cross_subject_brace(ds, log=log).items()}
     items, skipped = [], {}
     skeleton = None
     attrs = {}
@@ -396,8 +441,9 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
                              "(debias, simulate, or an imported release)")
         skeleton = skeleton or Skeleton(f"{ds.name}:{seq.n_joints}", seq.joint_names, seq.parents)
         attrs = attrs or seq.attrs
-        ctx = EvalContext(fps=seq.fps, skeleton=skeleton, models=models or {},
-                          params=filter_params_for(seq.attrs, params))
+        ctx = EvalContext(fps=seq.fps, skeleton=skeleton, models=fold_models.get(
+            seq.subject, models or {}), camera_centre_mm=camera_centre_of(seq),
+            params=filter_params_for(seq.attrs, params))
         outputs, seconds, skip = run_methods(seq.positions, seq.mask, ctx, methods)
         skipped.update(skip)
         items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,

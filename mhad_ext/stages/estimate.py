@@ -276,6 +276,7 @@ def compute(ctx: StageContext) -> Sequence:
                      "chosen_person": "index of the tracked person in each frame's list"},
         attrs={**{k: raw.meta[k] for k in ("subject", "action", "repetition", "kinect")},
                "detector": detector, "metrics": metrics,
+               "camera_centre_mm": camera.centre_world_mm.tolist(),
                **({"openpose_run": run} if run else {})})
 
 
@@ -309,6 +310,6 @@ def summarize(metrics: dict[str, dict]) -> list[str]:
     return lines
 
 
-register_stage(StageSpec("estimate", "1", DEFAULTS, compute, discover=discover,
+register_stage(StageSpec("estimate", "2", DEFAULTS, compute, discover=discover,
                          summarize=summarize, path_params=("openpose_root", "openpose_bin", "openpose_model_folder"),
                          description="2D BODY_25 keypoints + depth → 3D BODY_25 (mm, world)"))

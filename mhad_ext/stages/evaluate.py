@@ -13,16 +13,21 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..evaluation import EvalContext, Scored, filter_params_for, run_methods
+from ..evaluation import EvalContext, Scored, camera_centre_of, filter_params_for, run_methods
 from ..pipeline.stage import StageContext, StageSpec, register_stage
 from ..skeletons import Skeleton
 
-DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-r", "model": ""}
+DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-r,brace-nomodel,brace",
+            "model": "", "brace_model": ""}
 PREFIX = "enh_"
 
 
 @lru_cache(maxsize=4)
-def _load_model(path: str, skeleton_name: str):
+def _load_model(path: str, kind: str):
+    if kind == "brace":
+        from ..enhance.ours import load_brace
+
+        return load_brace(path)
     from ..enhance.autoencoder import MotionModel
 
     return MotionModel.load(path)
@@ -32,10 +37,12 @@ def _stage(ctx: StageContext):
     seq = next(iter(ctx.inputs.values()))
     p = ctx.params
     skeleton = Skeleton("evaluated", seq.joint_names, seq.parents)
-    models = {"ae": _load_model(p["model"], "")} if p["model"] else {}
+    models = {kind: _load_model(p[key], kind) for kind, key in (("ae", "model"),
+                                                                ("brace", "brace_model")) if p[key]}
     names = [m.strip() for m in p["methods"].split(",") if m.strip()]
     outputs, seconds, skipped = run_methods(seq.positions, seq.mask,
                                             EvalContext(seq.fps, skeleton, models,
+                                                        camera_centre_mm=camera_centre_of(seq),
                                                         params=filter_params_for(seq.attrs)),
                                             names)
     fields = list(seq.position_fields)
@@ -73,6 +80,6 @@ def _summarize(metrics):
 
 for _name, _input in (("evaluate", "debias"), ("evaluate_simulated", "simulate")):
     register_stage(StageSpec(_name, "1", DEFAULTS, _stage, inputs=(_input,), summarize=_summarize,
-                             path_params=("model",),
+                             path_params=("model", "brace_model"),
                              description="enhancement baselines on every sequence, scored "
                              "against the reference"))

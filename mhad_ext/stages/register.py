@@ -302,6 +302,8 @@ def _stage(ctx: StageContext):
                                                 mask=seq.mask & seq.reference_mask,
                                                 trim_fraction=p["trim_fraction"], n_iter=p["n_iter"])
     seq.arrays.update({"positions": aligned.astype(np.float32), "R": R, "t_mm": t})
+    if "camera_centre_mm" in seq.attrs:     # the Kinect moves with the D-Mocap it saw
+        seq.attrs["camera_centre_mm"] = (R @ np.asarray(seq.attrs["camera_centre_mm"]) + t).tolist()
     seq.array_units.update({"R": "1 (rotation, D-Mocap world → mocap world)", "t_mm": "mm"})
     seq.attrs["metrics"] = {"rms_before_mm": info["rms_before_mm"],
                             "rms_after_mm": info["rms_after_mm"],
@@ -323,7 +325,7 @@ def _summarize(metrics):
             f"median correction {rot:.2f}° and {tr:.1f} mm"]
 
 
-register_stage(StageSpec("register", "1", REGISTER_DEFAULTS, _stage, inputs=("sync",),
+register_stage(StageSpec("register", "2", REGISTER_DEFAULTS, _stage, inputs=("sync",),
                          summarize=_summarize, group_by=_subject_group,
                          description="rigid Kabsch/SVD registration to the mocap frame, "
                          "per sequence or per subject"))

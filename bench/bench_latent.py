@@ -1,0 +1,140 @@
+"""Speed of the autoencoder paradigms on one 1,000-frame MHAD16 sequence, 2 CPU threads.
+
+    python bench/bench_latent.py [--frames 1000] [--threads 2] [--repeats 5] [--model PATH]
+
+The model has the paper's architecture (256 filters × 25 frames on 17 joints × 3 = 51 channels).
+Its weights do not change the cost; by default it is trained for a few epochs on the synthetic
+figure of tests/test_autoencoder.py so that the numbers come from a real model (``--model`` uses
+a trained one instead, e.g. from bench/eval_latent_published.py). The input is that figure with
+σ = 40 mm white noise.
+
+Rows (best of ``--repeats`` wall times, ms per frame): AE only; TKF (adaptive limits); TKF-A
+with the default iterations (the TKF included); KF-A; TKF-R; TKF-A at other iteration counts;
+and one decoder step done literally (repeat, subtract the bias, transposed convolution) against
+the stride-2 form the library uses. Target: TKF-A ≤ 1 ms per frame (the paper: 180 ms per frame
+on a GTX 1080 with MATLAB).
+
+Prints a table and writes bench/results/latent.json (atomically).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "bench" / "results" / "latent.json"
+TARGET_MS_PER_FRAME = 1.0
+PAPER_MS_PER_FRAME = 180.0
+FPS = 30.0
+
+
+def best_s(func, repeats):
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = func()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def synthetic_model(seed=0):
+    """A model of the default architecture, trained briefly on the synthetic figure."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from test_autoencoder import training_windows
+
+    from mhad_ext.enhance.autoencoder import train_autoencoder
+    return train_autoencoder(training_windows(n=32, frames=120, seed=seed), "mhad16", epochs=5,
+                             batch_size=8, alpha_l1=0.01, seed=seed, progress=False)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--model", help="a trained MHAD16 model file (default: train a small one)")
+    args = ap.parse_args(argv)
+
+    import torch
+    import torch.nn.functional as F
+
+    from mhad_ext.atomic import write_text_atomic
+    from mhad_ext.enhance.autoencoder import MotionModel, to_network
+    from mhad_ext.enhance.kalman import tkf
+    from mhad_ext.enhance.latent import DEFAULT_ITERATIONS, ae_only, kf_a, tkf_a, tkf_r
+
+    torch.set_num_threads(args.threads)
+    model = MotionModel.load(args.model, skeleton="mhad16") if args.model else synthetic_model()
+    sys.path.insert(0, str(REPO / "tests"))
+    from test_autoencoder import synthetic_motion
+    clean = synthetic_motion(args.frames, np.random.default_rng(1), walk_mm_s=500)
+    x = clean + np.random.default_rng(2).normal(0, 40, clean.shape)
+    n = args.frames
+    rows = {}
+
+    def add(name, func):
+        s, _ = best_s(func, args.repeats)
+        rows[name] = {"seconds": s, "ms_per_frame": 1000 * s / n}
+
+    add("ae_only", lambda: ae_only(x, None, model))
+    add("tkf (adaptive)", lambda: tkf(x, fps=FPS, adaptive=True))
+    add(f"tkf_a ({DEFAULT_ITERATIONS} iterations, default)", lambda: tkf_a(x, None, model, fps=FPS))
+    add(f"kf_a ({DEFAULT_ITERATIONS} iterations)", lambda: kf_a(x, None, model, fps=FPS))
+    add("tkf_r", lambda: tkf_r(x, None, model, fps=FPS))
+    for it in (10, 50, 100):
+        add(f"tkf_a ({it} iterations)", lambda it=it: tkf_a(x, None, model, fps=FPS,
+                                                             iterations=it))
+    add(f"tkf_a ({DEFAULT_ITERATIONS} iterations, bone term)",
+        lambda: tkf_a(x, None, model, fps=FPS, bone_weight=1.0))
+
+    net = model.network
+    x_in, _ = to_network(model, x)
+    with torch.no_grad():
+        h = net.encode(x_in)
+        kernel = net.unpooled_kernel()
+
+    def literal():
+        with torch.no_grad():
+            u = h.repeat_interleave(2, dim=2) - net.encoder.bias[None, :, None]
+            return F.conv_transpose1d(u, net.encoder.weight, padding=net.width // 2)
+
+    def stride2():
+        with torch.no_grad():
+            return net.decode(h, kernel)
+    s_lit, y_lit = best_s(literal, args.repeats * 4)
+    s_fast, y_fast = best_s(stride2, args.repeats * 4)
+    decoder = {"literal_ms": 1000 * s_lit, "stride2_ms": 1000 * s_fast,
+               "max_abs_difference": float((y_lit - y_fast).abs().max())}
+
+    key = f"tkf_a ({DEFAULT_ITERATIONS} iterations, default)"
+    tkf_a_ms = rows[key]["ms_per_frame"]
+    report = {"frames": n, "threads": torch.get_num_threads(), "model": args.model or
+              "trained 5 epochs on the synthetic figure", "rows": rows,
+              "decoder_step_1000_frames": decoder, "tkf_a_ms_per_frame": tkf_a_ms,
+              "target_ms_per_frame": TARGET_MS_PER_FRAME, "meets_target":
+              tkf_a_ms <= TARGET_MS_PER_FRAME, "paper_ms_per_frame": PAPER_MS_PER_FRAME,
+              "machine": {"python": platform.python_version(), "numpy": np.__version__,
+                          "torch": torch.__version__, "cpus": os.cpu_count(),
+                          "load_average": os.getloadavg()}}
+    print(f"{n} frames × 16 joints, {report['threads']} threads, best of {args.repeats}")
+    print(f"{'method':40s} {'s':>8s} {'ms/frame':>9s}")
+    for name, r in rows.items():
+        print(f"{name:40s} {r['seconds']:8.3f} {r['ms_per_frame']:9.3f}")
+    print(f"decoder step: literal {decoder['literal_ms']:.1f} ms, stride-2 "
+          f"{decoder['stride2_ms']:.1f} ms (max |diff| {decoder['max_abs_difference']:.2g})")
+    print(f"TKF-A: {tkf_a_ms:.3f} ms/frame (target ≤ {TARGET_MS_PER_FRAME}; paper "
+          f"{PAPER_MS_PER_FRAME:g}) -> {'OK' if report['meets_target'] else 'MISSED'}")
+    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

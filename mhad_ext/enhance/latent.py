@@ -1,0 +1,195 @@
+"""The paper's autoencoder paradigms (FORMATS.md §5): AE only, KF-/TKF-assisted (KF-A, TKF-A) and
+TKF-refined (TKF-R). Needs PyTorch (``pip install "mhad-ext[enhance]"``).
+
+    model = MotionModel.load("mhad16.pt", skeleton="mhad16")
+    out_mm = tkf_a(dmocap_mm, mask, model, fps=30.0)          # (T, J, 3) float64 mm
+    out_mm = METHODS["tkf_r"](dmocap_mm, mask, model, fps=30.0)
+
+- :func:`ae_only`: the autoencoder's reconstruction (:func:`~.autoencoder.reconstruct`).
+- :func:`assisted` (KF-A / TKF-A): the input is encoded, then **only the hidden units** are
+  optimised with Adam so that the decoded motion approaches ``target`` (the KF or TKF output of
+  the same input), optionally with a bone-length term; the result is decoded. Starting from the
+  input's code and stopping after a fixed number of steps keeps the result on the
+  autoencoder's motion manifold and near the input's code, between the autoencoder's and the
+  filter's answers; the network's weights are never changed.
+- :func:`refined` (TKF-R, for drop-out): the autoencoder first (it fills the gaps), then the TKF
+  on its output.
+- :func:`kf_a`, :func:`tkf_a`, :func:`tkf_r`: the same with the filter run here, from its
+  parameters (``fps``, ``q``, ``r``, ``adaptive``, ``rts``); :data:`METHODS` maps names to them.
+
+**Objective of** :func:`assisted`, over the hidden units h (256 × T/2), in mm²::
+
+    E(h) = mean over valid target entries of (p(h) − target)²
+           + bone_weight · mean over frames and bones of (|p_c(h) − p_parent(h)| − L)²
+
+p(h) is the decoded motion in the subject's mm (the model frame's scaling undone). The first
+term is computed in the model frame, where it is the same distance times a constant (the frame
+is isotropic), divided back to mm². The bone lengths L default to the training skeleton's median
+bone lengths scaled to the subject's hip height (:meth:`MotionModel.reference_bone_lengths_mm`);
+pass the subject's own (e.g. the median mocap bone lengths of a calibration trial) when known.
+After every Adam step h is projected onto h ≥ 0, the range of the encoder's ReLU, so the code
+stays one that the encoder could have produced.
+
+**Frames**: the target is put into the model frame centred on its *own* horizontal root path and
+the output gets that path back, so TKF-A's root moves like the filter's root (the network does
+not model the horizontal root path, :mod:`~.autoencoder`). The hip height that scales the
+subject is, by default, measured on the target, the cleaner of the two signals (noise lengthens
+measured bones); the input is encoded at the same scale.
+
+**Defaults** (``iterations = 30``, ``lr = 0.02``): chosen so that TKF-A of a 1,000-frame MHAD16
+sequence takes under 1 ms per frame on 2 CPU threads (bench/bench_latent.py; the paper's
+MATLAB/GPU version took 180 ms per frame). A whole sequence is optimised as one batch (one code
+for the sequence, 256 × T/2 units), not frame by frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .autoencoder import (
+    MotionModel,
+    from_network,
+    hip_height_mm_of,
+    reconstruct,
+    to_network,
+    valid_samples,
+)
+from .kalman import DEFAULT_Q_MM2_S3, DEFAULT_R_MM2, AdaptiveLimits, kf, tkf
+
+DEFAULT_ITERATIONS = 30
+"""Adam steps on the hidden units in :func:`assisted` (see the module docstring)."""
+DEFAULT_LR = 0.02
+"""Adam step size on the hidden units (normalised units, which are O(1))."""
+
+
+def ae_only(x, mask, model: MotionModel, *, hip_height_mm: float | None = None) -> np.ndarray:
+    """The autoencoder's reconstruction (T, J, 3) float64 [mm] of x (T, J, 3) mm; NaN or
+    ``mask`` False = missing (filled; see :mod:`~.autoencoder`)."""
+    return reconstruct(model, x, mask, hip_height_mm=hip_height_mm)
+
+
+def assisted(x, mask, model: MotionModel, target, *, iterations: int = DEFAULT_ITERATIONS,
+             lr: float = DEFAULT_LR, bone_weight: float = 0.0, bone_lengths_mm=None,
+             hip_height_mm: float | None = None, project: bool = True) -> np.ndarray:
+    """KF-A / TKF-A: decode the hidden units of x, optimised toward ``target`` (module docstring).
+
+    Parameters
+    ----------
+    x : (T, J, 3) mm, the input (NaN / ``mask`` False = missing); any T ≥ 1.
+    target : (T, J, 3) mm, what the decoded motion should approach (the KF or TKF output of x);
+        NaN entries are left out of the objective.
+    iterations, lr : Adam steps and step size on the hidden units.
+    bone_weight : weight of the bone-length term (0 = none), mm² per mm².
+    bone_lengths_mm : (n_bones,) target lengths L in ``model.skeleton.bones()`` order; default
+        the training skeleton's, scaled to the subject's hip height.
+    hip_height_mm : the subject's hip height; default measured on ``target``.
+    project : keep h ≥ 0 after each step (default True).
+
+    Returns (T, J, 3) float64 mm. The network's parameters are not modified.
+    """
+    target = np.asarray(target, dtype=np.float64)
+    if target.shape != np.shape(x):
+        raise ValueError(f"target has shape {target.shape} but x has {np.shape(x)}: the target "
+                         "must be the filtered positions of the same frames and joints.")
+    if int(iterations) != iterations or iterations < 0 or not lr > 0:
+        raise ValueError(f"iterations must be an integer ≥ 0 and lr > 0, got {iterations!r}, "
+                         f"{lr!r}.")
+    t_valid = valid_samples(target)
+    if not t_valid[:, 0].any():
+        raise ValueError("the target's root has no valid sample; the target is centred on it.")
+    if hip_height_mm is None:
+        hip_height_mm = hip_height_mm_of(target, model.skeleton, t_valid)
+    t_in, frame = to_network(model, target, t_valid, hip_height_mm=hip_height_mm)
+    x_in, _ = to_network(model, x, mask, hip_height_mm=hip_height_mm)
+    weight = np.repeat(np.concatenate([np.ones((len(t_valid), 1), bool), t_valid], axis=1),
+                       3, axis=1).T.astype(np.float32)                     # (C, T)
+    if weight.shape[1] % 2:
+        weight = np.concatenate([weight, np.zeros((weight.shape[0], 1), np.float32)], axis=1)
+    weight = torch.from_numpy(weight)[None]
+    n_valid = weight.sum().clamp_min(1.0)
+    to_mm2 = (model.std_mm / frame.scale) ** 2                            # model frame → mm²
+
+    net = model.network
+    was_training = net.training
+    net.eval()
+    bone_term = bone_weight > 0
+    if bone_term:
+        child, parent = (torch.tensor(v) + 1 for v in zip(*model.skeleton.bones()))  # +phantom
+        if bone_lengths_mm is None:
+            bone_lengths_mm = model.reference_bone_lengths_mm(hip_height_mm)
+        lengths = torch.as_tensor(np.asarray(bone_lengths_mm, dtype=np.float32))
+        if lengths.shape != (len(child),):
+            raise ValueError(f"bone_lengths_mm must have {len(child)} values (the bones of "
+                             f"{model.skeleton.name}), got shape {tuple(lengths.shape)}.")
+        mean = torch.from_numpy(model.mean.astype(np.float32))[:, None]
+        n_frames = frame.n_frames
+    try:
+        with torch.no_grad():
+            h = net.encode(x_in)
+            kernel = net.unpooled_kernel()
+        h = h.clone().requires_grad_(True)
+        bias = net.encoder.bias.detach()
+        opt = torch.optim.Adam([h], lr=lr)
+        for _ in range(int(iterations)):
+            opt.zero_grad()
+            y = torch.nn.functional.conv_transpose1d(h - bias[None, :, None], kernel,
+                                                     stride=2, padding=net.width // 2)
+            loss = (((y - t_in) ** 2) * weight).sum() / n_valid * to_mm2
+            if bone_term:
+                p = ((y[0, :, :n_frames] * model.std_mm + mean) / frame.scale)
+                p = p.T.reshape(n_frames, -1, 3)
+                length = (p[:, child] - p[:, parent]).norm(dim=-1)
+                loss = loss + bone_weight * ((length - lengths) ** 2).mean()
+            loss.backward()
+            opt.step()
+            if project:
+                with torch.no_grad():
+                    h.clamp_(min=0.0)
+        with torch.no_grad():
+            y = net.decode(h.detach(), kernel)
+    finally:
+        net.train(was_training)
+    return from_network(model, y, frame)
+
+
+def refined(x, mask, model: MotionModel, *, tkf_params: dict,
+            hip_height_mm: float | None = None) -> np.ndarray:
+    """TKF-R: the autoencoder's reconstruction of x (gaps filled), then :func:`~.kalman.tkf` on
+    it with ``tkf_params`` (``fps`` required; e.g. ``q``, ``r``, ``adaptive``, ``rts``).
+    Returns (T, J, 3) float64 mm."""
+    if "fps" not in tkf_params:
+        raise ValueError("refined: tkf_params needs 'fps' (the frame rate in Hz).")
+    return tkf(ae_only(x, mask, model, hip_height_mm=hip_height_mm), **tkf_params)
+
+
+def kf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
+         r: float = DEFAULT_R_MM2, rts: bool = False, **assist) -> np.ndarray:
+    """KF-A: :func:`assisted` toward the constant-velocity KF of x (``fps`` Hz, ``q`` mm²/s³,
+    ``r`` mm²; see :func:`~.kalman.kf`). ``assist``: keywords of :func:`assisted`."""
+    target = kf(x, fps=fps, q=q, r=r, mask=_mask_or_none(x, mask), rts=rts)
+    return assisted(x, mask, model, target, **assist)
+
+
+def tkf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
+          r: float = DEFAULT_R_MM2, adaptive: AdaptiveLimits | bool = True, rts: bool = False,
+          **assist) -> np.ndarray:
+    """TKF-A: :func:`assisted` toward the Tobit KF of x (adaptive limits by default; see
+    :func:`~.kalman.tkf`). ``assist``: keywords of :func:`assisted`."""
+    target = tkf(x, fps=fps, q=q, r=r, adaptive=adaptive, mask=_mask_or_none(x, mask), rts=rts)
+    return assisted(x, mask, model, target, **assist)
+
+
+def tkf_r(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
+          r: float = DEFAULT_R_MM2, adaptive: AdaptiveLimits | bool = True, rts: bool = False,
+          hip_height_mm: float | None = None) -> np.ndarray:
+    """TKF-R: :func:`refined` with the Tobit KF's parameters."""
+    return refined(x, mask, model, hip_height_mm=hip_height_mm,
+                   tkf_params={"fps": fps, "q": q, "r": r, "adaptive": adaptive, "rts": rts})
+
+
+def _mask_or_none(x, mask):
+    return None if mask is None else valid_samples(x, mask)
+
+
+METHODS = {"ae": ae_only, "kf_a": kf_a, "tkf_a": tkf_a, "tkf_r": tkf_r}
+"""Method name → function (x, mask, model, **params); the filter methods need ``fps``."""

@@ -1,0 +1,133 @@
+"""The latent-space paradigms: AE only, KF-A / TKF-A (only the hidden units move, toward the
+filter's output, optionally keeping bone lengths) and TKF-R (the autoencoder fills drop-out gaps,
+then the TKF). A tiny model trained on the synthetic figure of test_autoencoder."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason='PyTorch is the optional extra mhad-ext[enhance]')
+
+from test_autoencoder import TINY, one_thread, synthetic_motion, training_windows  # noqa: E402,F401
+
+from mhad_ext.enhance.autoencoder import reconstruct, train_autoencoder  # noqa: E402
+from mhad_ext.enhance.kalman import kf, tkf  # noqa: E402
+from mhad_ext.enhance.latent import (  # noqa: E402
+    METHODS,
+    ae_only,
+    assisted,
+    kf_a,
+    refined,
+    tkf_a,
+    tkf_r,
+)
+from mhad_ext.metrics import bone_length_error_mm, mpjpe_mm  # noqa: E402
+from mhad_ext.skeletons import MHAD16  # noqa: E402
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return train_autoencoder(training_windows(), "mhad16", **TINY)
+
+
+@pytest.fixture(scope="module")
+def motion():
+    """A clean test motion (not a training window) and a noisy copy, σ = 40 mm per axis."""
+    clean = synthetic_motion(240, np.random.default_rng(11), walk_mm_s=500)
+    noisy = clean + np.random.default_rng(12).normal(0, 40, clean.shape)
+    return clean, noisy
+
+
+def test_assisted_toward_the_clean_motion_gets_closer_than_the_autoencoder(model, motion):
+    clean, noisy = motion
+    ae = ae_only(noisy, None, model)
+    out = assisted(noisy, None, model, clean)
+    assert out.shape == clean.shape and np.isfinite(out).all()
+    e_ae, e_out = mpjpe_mm(ae, clean), mpjpe_mm(out, clean)
+    assert e_out < 0.6 * e_ae, (e_ae, e_out)
+    more = assisted(noisy, None, model, clean, iterations=120)             # more steps: closer
+    assert mpjpe_mm(more, clean) < e_out
+
+
+def test_zero_iterations_is_the_autoencoder(model, motion):
+    _, noisy = motion
+    h = 830.0
+    np.testing.assert_array_equal(assisted(noisy, None, model, noisy, iterations=0,
+                                           hip_height_mm=h),
+                                  ae_only(noisy, None, model, hip_height_mm=h))
+
+
+def test_bone_length_term_reduces_bone_length_error(model, motion):
+    clean, noisy = motion
+    target = tkf(noisy, fps=FPS, adaptive=True)
+    true_lengths = MHAD16.bone_lengths_mm(clean[0])                        # rigid figure
+    plain = assisted(noisy, None, model, target, iterations=60)
+    bones = assisted(noisy, None, model, target, iterations=60, bone_weight=1.0,
+                     bone_lengths_mm=true_lengths)
+    e_plain = bone_length_error_mm(plain, clean, MHAD16)
+    e_bones = bone_length_error_mm(bones, clean, MHAD16)
+    assert e_bones < 0.8 * e_plain, (e_plain, e_bones)
+    default = assisted(noisy, None, model, target, iterations=60, bone_weight=1.0)
+    assert not np.array_equal(default, plain)        # default lengths: the training skeleton's
+    with pytest.raises(ValueError, match="15 values"):
+        assisted(noisy, None, model, target, bone_weight=1.0, bone_lengths_mm=np.ones(3))
+
+
+def test_only_the_hidden_units_change(model, motion):
+    clean, noisy = motion
+    before = {k: v.clone() for k, v in model.network.state_dict().items()}
+    model.network.train()                                                  # left as it was found
+    assisted(noisy, None, model, clean, bone_weight=0.5)
+    assert model.network.training
+    model.network.eval()
+    for k, v in model.network.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    assert all(p.grad is None for p in model.network.parameters())
+
+
+@pytest.mark.parametrize("n_frames", [7, 1000])
+def test_assisted_any_length(model, n_frames):
+    clean = synthetic_motion(n_frames, np.random.default_rng(13), walk_mm_s=500)
+    noisy = clean + np.random.default_rng(14).normal(0, 40, clean.shape)
+    out = tkf_a(noisy, None, model, fps=FPS)
+    assert out.shape == (n_frames, 16, 3) and np.isfinite(out).all()
+
+
+def test_refined_fills_drop_out_gaps(model, motion):
+    clean, _ = motion
+    rng = np.random.default_rng(15)
+    mask = rng.random(clean.shape[:2]) > 0.25                              # 25 % drop-out
+    mask[:, 0] = True
+    gappy = np.where(mask[..., None], clean, np.nan)
+    out = refined(gappy, mask, model, tkf_params={"fps": FPS, "adaptive": True})
+    assert np.isfinite(out).all()
+    gaps = ~mask
+    # the gaps are filled about as well as the autoencoder reconstructs the complete motion
+    ae_error = mpjpe_mm(reconstruct(model, clean), clean)
+    gap_error = np.linalg.norm(out - clean, axis=-1)[gaps].mean()
+    assert gap_error < 1.3 * ae_error, (gap_error, ae_error)
+    np.testing.assert_allclose(out, tkf(ae_only(gappy, mask, model), fps=FPS, adaptive=True))
+    with pytest.raises(ValueError, match="fps"):
+        refined(gappy, mask, model, tkf_params={})
+
+
+def test_wrappers_run_the_named_filter(model, motion):
+    _, noisy = motion
+    mask = np.ones(noisy.shape[:2], bool)
+    mask[100:110, 3] = False
+    np.testing.assert_array_equal(
+        kf_a(noisy, mask, model, fps=FPS, q=1e6, r=900.0, iterations=5),
+        assisted(noisy, mask, model, kf(noisy, fps=FPS, q=1e6, r=900.0, mask=mask),
+                 iterations=5))
+    np.testing.assert_array_equal(
+        tkf_a(noisy, mask, model, fps=FPS, iterations=5),
+        assisted(noisy, mask, model, tkf(noisy, fps=FPS, adaptive=True, mask=mask),
+                 iterations=5))
+    np.testing.assert_array_equal(
+        tkf_r(noisy, mask, model, fps=FPS, adaptive=False),
+        tkf(ae_only(noisy, mask, model), fps=FPS))
+    assert METHODS["tkf_a"] is tkf_a and set(METHODS) == {"ae", "kf_a", "tkf_a", "tkf_r"}
+    with pytest.raises(ValueError, match="same frames"):
+        assisted(noisy, None, model, noisy[:10])
