@@ -130,7 +130,10 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=120)
     ap.add_argument("--step", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads for the evaluation")
+    ap.add_argument("--train-threads", type=int, default=1,
+                    help="torch threads for training (default 1: on a shared 2-core machine two "
+                         "spinning threads per process train several times slower)")
     ap.add_argument("--model", help="reuse (or write, if absent) this model file")
     args = ap.parse_args(argv)
     if not (SHARED / "mhad-d-mocap-dev").is_dir() or not (SHARED / "cmu" / "asf_amc").is_dir():
@@ -151,11 +154,13 @@ def main(argv=None) -> int:
             model = MotionModel.load(args.model, skeleton="mhad16")
             train_s = None
         else:
+            torch.set_num_threads(args.train_threads)
             model = train_autoencoder(windows, "mhad16", epochs=args.epochs,
                                       batch_size=args.batch_size, lr=args.lr,
                                       alpha_l1=args.alpha_l1,
                                       seed=args.seed, fingerprints=used, progress=True)
             train_s = time.perf_counter() - t0
+            torch.set_num_threads(args.threads)
             if args.model:
                 model.save(args.model)
         report = {"paper_cm": PAPER_CM, "paper_bone_cm": PAPER_BONE_CM,

@@ -29,7 +29,9 @@ bones; both in mm, ``mhad_ext.metrics``):
   reference through the release's processing (``ours`` module docstring): marked ``leak``, and
   not a fair comparison with the other rows.
 
-Prints a table and writes bench/results/ours_published.json (atomically). The targets of issue 7:
+Prints a table and writes bench/results/ours_published.json (atomically). Times are wall clock
+and depend on what else runs: the JSON records the load average at the end. On 2 lightly loaded
+cores the denoiser trains in 35–45 s (60 epochs over one subject's 12,000 frames). The targets of issue 7:
 ``brace`` cuts MPJPE by ≥ 40 % against raw (moonshot 50 %), and its bone length error is below
 the prototype TKF-A's 25.5 mm (the paper reports 14 mm).
 """
@@ -220,7 +222,8 @@ def main(argv=None) -> int:
             line += (f"| {r['mpjpe_mm']:6.1f} {100 * r['mpjpe_reduction_vs_raw']:+6.1f}% "
                      f"{r['bone_length_error_mm']:5.1f} ")
         s = summary[name]
-        print(line + f"| {100 * s['mpjpe_reduction_vs_raw']:+6.1f}% {s['bone_length_error_mm']:5.1f}")
+        print(line + f"| {100 * s['mpjpe_reduction_vs_raw']:+6.1f}% "
+                     f"{s['bone_length_error_mm']:5.1f}")
     brace = summary["brace"]
     targets = {
         "mpjpe_reduction_target": TARGET_REDUCTION, "mpjpe_reduction_moonshot": MOONSHOT_REDUCTION,
@@ -247,6 +250,7 @@ def main(argv=None) -> int:
               "environment": {"python": platform.python_version(), "numpy": np.__version__,
                               "torch": torch.__version__, "cpus": os.cpu_count(),
                               "torch_threads": torch.get_num_threads(),
+                              "load_average_1_5_15_min": list(os.getloadavg()),
                               "machine": platform.machine()}}
     write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -525,12 +525,16 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
     ("mhad16" or "cmu21"; W even, 240 in the paper; NaN = missing, left out of the loss).
 
     Loss: mean squared reconstruction error (normalised units) + ``alpha_l1``·mean |h|; Adam
-    with ``lr`` and ``betas``; ``epochs`` passes over the windows in batches of ``batch_size``,
-    shuffled per epoch. Deterministic for a given ``seed`` (module docstring). With
-    ``checkpoint``, the state is written there (atomically) after every epoch; with ``resume``
-    as well, an existing checkpoint of the same data and settings is continued (one of other
-    data or settings is refused). ``fingerprints`` (what :func:`windows_from_shards` returns)
-    are stored in the model as its training provenance.
+    with ``lr`` and ``betas`` (the paper's 1e-3 and (0.9, 0.999) by default; on a few hundred
+    windows 3e-4 trained more smoothly: at 1e-3 the loss jumped up several-fold every few dozen
+    epochs and took epochs to recover, bench/eval_latent_published.py); ``epochs`` passes over
+    the windows in batches of ``batch_size``, shuffled per epoch. Deterministic for a given
+    ``seed`` and torch thread count (module docstring). With ``checkpoint``, the state is
+    written there (atomically) after every epoch; with ``resume`` as well, an existing
+    checkpoint of the same data and settings is continued up to ``epochs`` (one of other data or
+    settings is refused; without a checkpoint file the run starts afresh). ``fingerprints``
+    (what :func:`windows_from_shards` returns) are stored in the model as its training
+    provenance. ``progress`` shows a tqdm bar over the epochs.
     """
     name, base, _ = model_skeleton(skeleton)
     if int(epochs) != epochs or epochs < 1 or int(batch_size) != batch_size or batch_size < 1:
@@ -568,6 +572,11 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         start, history = int(state["epoch"]), json.loads(state["history_json"])
+        if start > epochs:
+            raise ConfigError(f"the checkpoint is at epoch {start}, beyond the {epochs} epochs "
+                              "asked for", path=checkpoint,
+                              fix=f"ask for at least {start} epochs, or start afresh without "
+                                  "--resume")
 
     from tqdm.auto import tqdm
     bar = tqdm(range(start, int(epochs)), desc="train-ae", unit="epoch", disable=not progress,
@@ -740,7 +749,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"step between windows [frames] (default {STEP_FRAMES})")
     parser.add_argument("--epochs", type=int, default=200)
     parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--lr", type=float, default=1e-3,
+                        help="Adam step (default 1e-3, the paper's; try 3e-4 on small sets)")
     parser.add_argument("--alpha-l1", type=float, default=0.01,
                         help="weight of the L1 sparsity of the hidden units (default 0.01)")
     parser.add_argument("--dropout", type=float, default=0.2)

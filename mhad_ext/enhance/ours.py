@@ -7,12 +7,20 @@
 - ``"brace-nomodel"``: the model-free part only (steps 1–4), so it runs without training.
 
 Why these steps (the error analysis of the published front-facing D-Mocap, S01 and S02, against
-its mocap, 16 joints): the mean joint error is about 95 mm but the median only 37 mm; joint errors
-over 200 mm are 6 % of the samples and over half of the total error, most of them at the wrists
-and elbows. Their principal direction is the camera ray (the depth read behind or in front of the
-arm's edge: (0.61, 0.08, 0.79) for S01, and the K01 centre seen from the subject is
-(0.62, 0.17, 0.77)), but only about 60–85 % of their length lies along it: the rest comes from 2D
-keypoints at the wrong pixel, so a ray cannot fix everything and a learnt stage follows.
+its mocap, 16 joints): the mean joint error is about 96 mm but the median only about 40 mm; joint
+errors over 200 mm are 6 % of the samples and about half of the total error, most of them at the
+wrists and elbows. Their principal direction is the camera ray (the depth read past the arm's
+edge: the axis is (0.61, 0.08, 0.79) for S01 and (0.62, 0.15, 0.77) for S02, and the K01 centre
+seen from the subject is (0.62, 0.17, 0.77)), but they are not purely along it: the along-ray
+component is the larger one for 62 % (S01) and 85 % (S02) of them, and for gross wrist errors
+the true wrist lies a median 215–250 mm off the observed ray (2D keypoints at the wrong pixel).
+So the geometry repairs only part of them, and a learnt stage follows.
+
+Measured cross-subject on the published sample (``bench/eval_ours_published.py``: train on one
+subject, test on the other; S01 / S02 as the test subject): MPJPE raw 95.7 / 96.8 mm, TKF + RTS
+63.0 / 73.6, ``brace-nomodel`` 60.4 / 69.2 (54.0 / 60.5 with the bone lengths pooled over the
+subject's takes), ``brace`` 47.1 / 52.8 (−51 % / −45 %); bone length error raw 58 / 56 mm,
+TKF + RTS 25 / 34, ``brace`` 7.5 / 7.5 mm.
 
 Steps, each a pure function in mm (positions (T, J, 3); ``mask`` (T, J), False = missing):
 
@@ -65,15 +73,18 @@ vector for every ray (rays nearly parallel: the subject is small against the 2.8
 
 A property of the data, and an option that uses it (``restore_mean``, default False): the
 release's bias removal subtracted, per sequence and joint, the mean of (D-Mocap − mocap) over
-*all* frames, gross errors included (it holds to < 2 mm for 90 % of the sequence × joint cells of
-S01/S02). A wrist that sees the background in a third of a take thus shifts every one of its
-clean frames by the mean gross error, often 100–350 mm: this is the "slowly varying offset" that
-keeps the median error near 36 mm whatever the filter. Once the gross errors are repaired, adding
+*all* frames, gross errors included (the per-take mean of D-Mocap − mocap is 0 to 0.01 mm in
+93 % of the sequence × joint cells of S01/S02, under 2 mm in 96 %). A wrist that sees the
+background in a third of a take thus shifts every one of its clean frames by the mean gross
+error, often 100–350 mm: this is the "slowly varying offset" that keeps the median error near
+36 mm whatever the filter. Once the gross errors are repaired, adding
 back the difference between the input's per-sequence mean and the output's undoes that shift.
 It is valid only for data debiased per sequence on the same frames (the release, and our
 ``debias`` stage), and it then uses the reference through that debias: numbers with it are not
 comparable with methods that do not, and do not carry over to D-Mocap debiased with offsets from
-other takes. ``bench/eval_ours_published.py`` reports both.
+other takes. ``bench/eval_ours_published.py`` reports both: with it ``brace`` reaches 36.4 /
+36.8 mm (−62 %). The remedy for the data, rather than for the method, is to remove the bias after
+the gross errors, or with a trimmed mean.
 """
 from __future__ import annotations
 
@@ -101,16 +112,17 @@ K01_CENTRE_WORLD_MM = (2243.2, 1277.8, 2253.6)
 ``mhad_ext.camera.kinect_camera("K01").centre_world_mm`` gives it to full precision."""
 
 GROSS_ERROR_MM = 200.0
-"""Joint errors above this are "gross" in the error analysis and in :func:`estimate_ray_direction`."""
+"""Joint errors above this [mm] are "gross" (the error analysis, :func:`estimate_ray_direction`)."""
 
 
 @dataclass(frozen=True)
 class BraceParams:
     """Parameters of BRACE's model-free steps (and the post-steps of the full method).
 
-    The defaults were chosen on subject S02 of the published front set only (a grid over
-    ``tolerance_mm`` 30–80 and the smoother's q/r; the optimum is flat: ±10 mm of tolerance or
-    2× of q move the MPJPE by under 1 mm).
+    The defaults were chosen on subject S02 of the published front set only, with per-sequence
+    bone lengths and no denoiser: over ``tolerance_mm`` 30–80 and q 2e6–1e7 mm²/s³ the
+    model-free MPJPE of S02 ranged 68–73 mm (68.7 at these defaults, 68.0 at 80 mm and 5e6:
+    a broad optimum). They were not re-tuned with the denoiser.
 
     Attributes
     ----------
@@ -123,7 +135,7 @@ class BraceParams:
     reject_mm : float or None
         Leave a re-estimated joint out of the smoothing when it lies further than this from the
         temporal prior (mm); None keeps every re-estimate (the default: on S02 rejecting at
-        100–200 mm cost 1 mm, because the prior is itself pulled by long runs of bad frames).
+        100–200 mm cost 1–2 mm, because the prior is itself pulled by long runs of bad frames).
     enforce_bone_lengths : bool or None
         Set the bones of the final output to the subject's lengths (:func:`enforce_bone_lengths`).
         None (default) = only when the lengths are trustworthy: given, or from a model's
@@ -209,9 +221,8 @@ def camera_rays(x_mm, *, camera_centre_mm=None, ray_direction=None) -> np.ndarra
     """Unit vectors (…, 3) along each joint's camera ray, pointing away from the camera.
 
     Give exactly one of ``camera_centre_mm`` (3,): the optical centre in the data's frame [mm],
-    rays through each joint; or ``ray_direction`` (3,): one direction for every ray (its sign is
-    normalised so that depth grows along it when it came from error vectors, see
-    :func:`estimate_ray_direction`). NaN where ``x_mm`` is NaN.
+    rays through each joint; or ``ray_direction`` (3,): one direction for every ray (normalised;
+    its sign does not matter to BRACE). NaN where a joint of ``x_mm`` is missing.
     """
     x = np.asarray(x_mm, dtype=np.float64)
     if (camera_centre_mm is None) == (ray_direction is None):
@@ -224,7 +235,8 @@ def camera_rays(x_mm, *, camera_centre_mm=None, ray_direction=None) -> np.ndarra
         centre = _vector3(camera_centre_mm, "camera_centre_mm")
         v = x - centre
     else:
-        v = np.broadcast_to(_vector3(ray_direction, "ray_direction"), x.shape)
+        missing = ~np.isfinite(x).all(axis=-1, keepdims=True)
+        v = np.where(missing, np.nan, _vector3(ray_direction, "ray_direction"))
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(norm > 0, v / norm, np.nan)
@@ -244,7 +256,7 @@ def estimate_ray_direction(pairs, *, gross_error_mm: float = GROSS_ERROR_MM,
     when fewer than 3 gross errors exist.
     """
     errors = []
-    for i, (dmocap, mocap, mask) in enumerate(pairs):
+    for dmocap, mocap, mask in pairs:
         d, m = np.asarray(dmocap, dtype=np.float64), np.asarray(mocap, dtype=np.float64)
         e = d - m
         ok = np.isfinite(e).all(axis=-1)
@@ -436,7 +448,8 @@ def enforce_bone_lengths(x_mm, bone_lengths_mm, parents=MHAD16, *, iterations: i
     parent_of = _parents(parents, n_joints)
     lengths = _joint_lengths(bone_lengths_mm, n_joints)
     pinned = np.zeros(n_joints, dtype=bool)
-    pinned[[j for j in range(n_joints) if parent_of[j] < 0] if fixed is None else list(fixed)] = True
+    roots = [j for j in range(n_joints) if parent_of[j] < 0]
+    pinned[roots if fixed is None else list(fixed)] = True
     order = [j for j in _topological(parent_of) if parent_of[j] >= 0 and np.isfinite(lengths[j])]
     for _ in range(int(iterations)):
         for j in order:
@@ -655,7 +668,8 @@ class BraceModel:
                              fix="train one with train_brace(...).save(path)") from None
         except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
             raise InputError(f"not a readable BRACE model file ({type(exc).__name__}: {exc})",
-                             path=path, fix="re-train it with train_brace(...).save(path)") from None
+                             path=path,
+                             fix="re-train it with train_brace(...).save(path)") from None
         if not isinstance(state, dict) or state.get("format") != "mhad_ext.brace":
             raise InputError("not a BRACE model file (no format 'mhad_ext.brace')", path=path,
                              fix="pass a file written by BraceModel.save")

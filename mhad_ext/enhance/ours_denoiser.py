@@ -138,7 +138,7 @@ def train(inputs, targets, *, seed: int, log=None, **options):
     mean = np.asarray(config["feature_mean"], dtype=np.float32)[:, None]
     scale = float(config["target_scale_mm"])
     goals, weights = [], []
-    for (x, mf), m in zip(inputs, targets):
+    for (_, mf), m in zip(inputs, targets):
         residual = np.asarray(m, dtype=np.float64) - np.asarray(mf.smoothed_mm, dtype=np.float64)
         ok = np.isfinite(residual).all(axis=-1)                       # (T, J)
         goals.append((np.nan_to_num(residual, nan=0.0).reshape(len(m), -1).T / scale)
