@@ -8,11 +8,14 @@ figure of tests/test_autoencoder.py so that the numbers come from a real model (
 a trained one instead, e.g. from bench/eval_latent_published.py). The input is that figure with
 σ = 40 mm white noise.
 
-Rows (best of ``--repeats`` wall times, ms per frame): AE only; TKF (adaptive limits); TKF-A
-with the default iterations (the TKF included); KF-A; TKF-R; TKF-A at other iteration counts;
-and one decoder step done literally (repeat, subtract the bias, transposed convolution) against
-the stride-2 form the library uses. Target: TKF-A ≤ 1 ms per frame (the paper: 180 ms per frame
-on a GTX 1080 with MATLAB).
+Rows (ms per frame, the best of ``--repeats`` wall times, taken round robin over the methods so
+that a busy spell of a shared machine does not hit all repeats of one method): AE only; TKF
+(adaptive limits); TKF-A with the default iterations (the TKF included); KF-A; TKF-R; TKF-A
+with the bone term and at other iteration counts; at ``--threads`` and at 1 thread. Then one
+decoder step done literally (repeat, subtract the bias, transposed convolution) against the
+stride-2 form the library uses. Target: TKF-A ≤ 1 ms per frame at 2 threads (the paper: 180 ms
+per frame on a GTX 1080 with MATLAB). On a 2-core machine shared with other jobs, 2 torch
+threads are erratic (a thread that is descheduled makes the other spin), 1 thread is steady.
 
 Prints a table and writes bench/results/latent.json (atomically).
 """
@@ -77,22 +80,33 @@ def main(argv=None) -> int:
     clean = synthetic_motion(args.frames, np.random.default_rng(1), walk_mm_s=500)
     x = clean + np.random.default_rng(2).normal(0, 40, clean.shape)
     n = args.frames
-    rows = {}
-
-    def add(name, func):
-        s, _ = best_s(func, args.repeats)
-        rows[name] = {"seconds": s, "ms_per_frame": 1000 * s / n}
-
-    add("ae_only", lambda: ae_only(x, None, model))
-    add("tkf (adaptive)", lambda: tkf(x, fps=FPS, adaptive=True))
-    add(f"tkf_a ({DEFAULT_ITERATIONS} iterations, default)", lambda: tkf_a(x, None, model, fps=FPS))
-    add(f"kf_a ({DEFAULT_ITERATIONS} iterations)", lambda: kf_a(x, None, model, fps=FPS))
-    add("tkf_r", lambda: tkf_r(x, None, model, fps=FPS))
-    for it in (10, 50, 100):
-        add(f"tkf_a ({it} iterations)", lambda it=it: tkf_a(x, None, model, fps=FPS,
-                                                             iterations=it))
-    add(f"tkf_a ({DEFAULT_ITERATIONS} iterations, bone term)",
-        lambda: tkf_a(x, None, model, fps=FPS, bone_weight=1.0))
+    methods = {
+        "ae_only": lambda: ae_only(x, None, model),
+        "tkf (adaptive)": lambda: tkf(x, fps=FPS, adaptive=True),
+        f"tkf_a ({DEFAULT_ITERATIONS} iterations, default)": lambda: tkf_a(x, None, model,
+                                                                            fps=FPS),
+        f"kf_a ({DEFAULT_ITERATIONS} iterations)": lambda: kf_a(x, None, model, fps=FPS),
+        "tkf_r": lambda: tkf_r(x, None, model, fps=FPS),
+        f"tkf_a ({DEFAULT_ITERATIONS} iterations, bone term)":
+            lambda: tkf_a(x, None, model, fps=FPS, bone_weight=1.0),
+    }
+    for it in (10, 30, 100):
+        if it != DEFAULT_ITERATIONS:
+            methods[f"tkf_a ({it} iterations)"] = \
+                lambda it=it: tkf_a(x, None, model, fps=FPS, iterations=it)
+    by_threads = {}
+    for threads in dict.fromkeys((args.threads, 1)):      # the asked count, then 1 for context
+        torch.set_num_threads(threads)
+        best = {name: float("inf") for name in methods}
+        for _ in range(args.repeats):                      # round robin: a busy spell of the
+            for name, func in methods.items():             # shared machine hits all methods
+                t0 = time.perf_counter()
+                func()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        by_threads[threads] = {name: {"seconds": v, "ms_per_frame": 1000 * v / n}
+                               for name, v in best.items()}
+    torch.set_num_threads(args.threads)
+    rows = by_threads[args.threads]
 
     net = model.network
     x_in, _ = to_network(model, x)
@@ -115,8 +129,9 @@ def main(argv=None) -> int:
 
     key = f"tkf_a ({DEFAULT_ITERATIONS} iterations, default)"
     tkf_a_ms = rows[key]["ms_per_frame"]
-    report = {"frames": n, "threads": torch.get_num_threads(), "model": args.model or
+    report = {"frames": n, "threads": args.threads, "model": args.model or
               "trained 5 epochs on the synthetic figure", "rows": rows,
+              "rows_by_threads": {str(k): v for k, v in by_threads.items()},
               "decoder_step_1000_frames": decoder, "tkf_a_ms_per_frame": tkf_a_ms,
               "target_ms_per_frame": TARGET_MS_PER_FRAME, "meets_target":
               tkf_a_ms <= TARGET_MS_PER_FRAME, "paper_ms_per_frame": PAPER_MS_PER_FRAME,
@@ -124,9 +139,11 @@ def main(argv=None) -> int:
                           "torch": torch.__version__, "cpus": os.cpu_count(),
                           "load_average": os.getloadavg()}}
     print(f"{n} frames × 16 joints, {report['threads']} threads, best of {args.repeats}")
-    print(f"{'method':40s} {'s':>8s} {'ms/frame':>9s}")
-    for name, r in rows.items():
-        print(f"{name:40s} {r['seconds']:8.3f} {r['ms_per_frame']:9.3f}")
+    heads = "".join(f" {f'ms/frame @{t}':>13s}" for t in by_threads)
+    print(f"{'method':45s}{heads}")
+    for name in rows:
+        cells = "".join(f" {by_threads[t][name]['ms_per_frame']:13.3f}" for t in by_threads)
+        print(f"{name:45s}{cells}")
     print(f"decoder step: literal {decoder['literal_ms']:.1f} ms, stride-2 "
           f"{decoder['stride2_ms']:.1f} ms (max |diff| {decoder['max_abs_difference']:.2g})")
     print(f"TKF-A: {tkf_a_ms:.3f} ms/frame (target ≤ {TARGET_MS_PER_FRAME}; paper "

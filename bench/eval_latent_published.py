@@ -1,6 +1,6 @@
 """Cross-subject check of the autoencoder paradigms on the authors' published D-Mocap (dev only).
 
-    python bench/eval_latent_published.py [--epochs 150] [--model PATH] [--threads 2]
+    python bench/eval_latent_published.py [--epochs 100] [--model PATH] [--threads 2]
 
 Needs the shared real samples (``../shared/data``: the published release's S01 and S02 and the
 CMU ASF/AMC samples); without them it says so and exits 0.
@@ -11,15 +11,20 @@ CMU ASF/AMC samples); without them it says so and exits 0.
    mocap (field ``reference``) of **subject 2 only**. Windows of ``--window`` frames every
    ``--step`` frames: the release's sequences are short (median 188 frames), so the paper's
    240-frame windows would leave out most of them (only 34 windows of S02 at step 120).
-2. **Model**: a MHAD16 autoencoder trained with the settings below (or ``--model`` to reuse
-   one). Nothing is tuned on subject 1: the latent methods run with their library defaults, the
-   Kalman filters with theirs (``mhad_ext.enhance.kalman``; note that those were chosen on the
-   published D-Mocap of S01 and S02 together, see its docstring).
+2. **Model**: a MHAD16 autoencoder (256 filters × 25 frames) trained for 100 epochs, batch 16,
+   Adam lr 3e-4 (at the paper's 1e-3 the loss on this small set jumps up every few dozen
+   epochs), α = 0.01, dropout 0.2, seed 0, on 1 torch thread (``--model`` reuses or keeps one).
+   Nothing is tuned on subject 1: the latent methods run with their library defaults (chosen
+   on S02, see ``mhad_ext.enhance.latent``), the Kalman filters with theirs
+   (``mhad_ext.enhance.kalman``; note that those were chosen on the published D-Mocap of S01
+   and S02 together, see its docstring).
 3. **Evaluation on subject 1** (front D-Mocap ``positions`` against its ``reference``, both in
    the release's root-centred frame, 30 Hz, 16 joints): MPJPE (the paper's per-joint mean
    Euclidean error, frames of all 55 sequences pooled), the per-coordinate RMSE and the mean bone
-   length error (per frame) of raw, AE only, TKF (adaptive limits, no RTS), KF-A and TKF-A. The
-   same is printed for subject 2 (its mocap was training data, so that row is in-sample for the
+   length error (per frame) of raw, AE only, TKF (adaptive limits, no RTS), KF-A, TKF-A, TKF-A
+   with the bone-length term (weight 1, the training skeleton's lengths scaled to the subject's
+   hip height) and TKF-R (the paper has no TKF-R row for MHAD: there is no drop-out). The same
+   is printed for subject 2 (its mocap was training data, so that column is in-sample for the
    autoencoder and only a sanity check).
 
 Prints a table and writes bench/results/latent_published.json (atomically).
@@ -121,7 +126,7 @@ def evaluate(model, sequences):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--epochs", type=int, default=150)
+    ap.add_argument("--epochs", type=int, default=100)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--lr", type=float, default=3e-4,
                     help="Adam step (default 3e-4: at the paper's 1e-3 the loss on this small "

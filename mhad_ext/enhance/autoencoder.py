@@ -255,7 +255,9 @@ class ConvAutoencoder(torch.nn.Module):
     def unpooled_kernel(self) -> torch.Tensor:
         """The decoder as one stride-2 transposed convolution: unpooling by repetition followed
         by the transposed convolution with kernel W equals a stride-2 transposed convolution with
-        the kernel V[m] = W[m] + W[m − 1] (m = 0 … width), about 3× faster than repeating."""
+        the kernel V[m] = W[m] + W[m − 1] (m = 0 … width): half the multiplications of
+        repeating first (bench/bench_latent.py: 1.9 against 3.0 ms per 1,000-frame decode on 2
+        threads; the decode and its gradient are the whole cost of TKF-A)."""
         w = self.decoder_weight
         return F.pad(w, (0, 1)) + F.pad(w, (1, 0))
 

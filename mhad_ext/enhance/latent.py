@@ -36,10 +36,19 @@ not model the horizontal root path, :mod:`~.autoencoder`). The hip height that s
 subject is, by default, measured on the target, the cleaner of the two signals (noise lengthens
 measured bones); the input is encoded at the same scale.
 
-**Defaults** (``iterations = 30``, ``lr = 0.02``): chosen so that TKF-A of a 1,000-frame MHAD16
-sequence takes under 1 ms per frame on 2 CPU threads (bench/bench_latent.py; the paper's
-MATLAB/GPU version took 180 ms per frame). A whole sequence is optimised as one batch (one code
-for the sequence, 256 × T/2 units), not frame by frame.
+**Defaults** (``iterations = 50``, ``lr = 0.01``, no bone term): each Adam step costs one decode
+and its gradient, about 5 ms for 1,000 frames on 2 CPU threads (8 ms on 1), so TKF-A of a
+1,000-frame MHAD16 sequence takes well under the 1 ms per frame target with the filter included
+(bench/bench_latent.py; the paper's MATLAB/GPU version took 180 ms per frame). A whole sequence
+is optimised as one batch (one code for the sequence, 256 × T/2 units), not frame by frame.
+Step size and count were chosen on the published front D-Mocap of subject 2 (11,917 frames)
+with a model trained on CMU + subject 2 mocap (bench/eval_latent_published.py), never on
+subject 1. MPJPE there: raw 96.8 mm, AE only 95.9, TKF 79.3; TKF-A with 50 steps of lr 0.003 /
+0.005 / 0.0075 / 0.01 / 0.02 / 0.05: 79.6 / 78.4 / 77.5 / 77.1 / 78.2 / 79.6 mm; with lr 0.02
+and 10 / 30 / 50 / 100 steps: 81.6 / 78.3 / 78.2 / 78.7 mm (more steps approach the filter's
+output and its errors). Without the projection h ≥ 0: 80.2 mm instead of 78.2 (lr 0.02). The
+bone term helps most: ``bone_weight = 1`` with the default lengths gave 72.6 mm and cut the
+bone length error from 32.9 to 13.1 mm (weights 0.3 / 1 / 3 at lr 0.02: 73.2 / 72.1 / 71.7 mm).
 """
 from __future__ import annotations
 
@@ -56,9 +65,9 @@ from .autoencoder import (
 )
 from .kalman import DEFAULT_Q_MM2_S3, DEFAULT_R_MM2, AdaptiveLimits, kf, tkf
 
-DEFAULT_ITERATIONS = 30
+DEFAULT_ITERATIONS = 50
 """Adam steps on the hidden units in :func:`assisted` (see the module docstring)."""
-DEFAULT_LR = 0.02
+DEFAULT_LR = 0.01
 """Adam step size on the hidden units (normalised units, which are O(1))."""
 
 
