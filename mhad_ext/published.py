@@ -49,8 +49,6 @@ from .pipeline.stage import RawInput
 from .sequence import Sequence
 from .shards.manifest import Manifest
 from .shards.store import (
-    array_stats,
-    content_hash,
     file_sha256,
     read_fingerprint,
     read_sequence,
@@ -309,13 +307,11 @@ def _write_header(man: Manifest, facing: str) -> None:
 
 
 def _row_ok(seq: Sequence, shard: Path, prov: dict) -> dict:
-    """A manifest row as the engine's ``Build._row_ok`` writes it."""
-    return {"status": "ok", "fingerprint": seq.fingerprint, "provenance": prov,
-            "shard": f"{STAGE}/{seq.id}.h5", "size": shard.stat().st_size,
-            "sha256": file_sha256(shard), "content_hash": content_hash(seq.arrays),
-            "n_frames": seq.n_frames,
-            "meta": {k: seq.attrs[k] for k in ("subject", "action", "repetition", "kinect")},
-            "stats": array_stats(seq.arrays), "metrics": seq.attrs.get("metrics", {})}
+    """A manifest row exactly as the build engine writes it."""
+    from .pipeline.engine import ok_row
+    from .pipeline.task import result_of
+
+    return ok_row(result_of(seq, STAGE, shard, seq.fingerprint), prov)
 
 
 def _up_to_date(man: Manifest, seq_id: str, shard: Path, fp: str, prov: dict) -> bool:

@@ -134,7 +134,8 @@ def test_hampel_on_short_sequences():
 
     x = np.arange(5.0)[:, None] * np.ones((1, 3))
     filtered, replaced = hampel_filter(x, 7)     # shorter than the window: shrunk windows
-    np.testing.assert_array_equal(filtered, x) and not replaced.any()
+    np.testing.assert_array_equal(filtered, x)
+    assert not replaced.any()
     with pytest.raises(StageError, match="(?i)short|fewer"):
         hampel_filter(np.zeros((2, 3)), 7)
 

@@ -22,8 +22,6 @@ from tqdm import tqdm
 from ..errors import ConfigError
 from ..shards.manifest import Manifest
 from ..shards.store import (
-    array_stats,
-    content_hash,
     file_sha256,
     read_fingerprint,
     read_sequence,
@@ -32,7 +30,7 @@ from ..shards.store import (
 from .config import PipelineConfig
 from .fingerprint import RawHashCache, fingerprint, provenance
 from .stage import RawInput, get_stage
-from .task import Task, TaskResult
+from .task import Task, TaskResult, result_of
 
 UP_TO_DATE = "up-to-date"
 STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
@@ -74,6 +72,14 @@ class StageSummary:
         extra = f", blocked {self.blocked}" if self.blocked else ""
         return (f"{self.stage:>10}: done {self.done}, skipped {self.skipped} (up to date), "
                 f"failed {self.failed}{extra}{fps}")
+
+
+def ok_row(res: TaskResult, prov: dict) -> dict:
+    """The manifest row of a successfully written shard."""
+    return {"status": "ok", "fingerprint": res.fingerprint, "provenance": prov,
+            "shard": f"{res.stage}/{res.seq_id}.h5", "size": res.size, "sha256": res.sha256,
+            "content_hash": res.content_hash, "n_frames": res.n_frames, "meta": res.meta,
+            "stats": res.stats, "metrics": res.metrics}
 
 
 def explain(old: dict, new: dict) -> str:
@@ -215,19 +221,7 @@ class Build:
     def _adopt(self, stage, seq_id, shard: Path, fp: str, prov: dict) -> None:
         """Index a valid shard that the manifest lacks (written just before a kill)."""
         seq = read_sequence(shard, seq_id)
-        meta = {k: seq.attrs[k] for k in ("subject", "action", "repetition", "kinect")
-                if k in seq.attrs}
-        self.manifest.set_row(stage, seq_id, self._row_ok(
-            TaskResult(stage, seq_id, True, fp, 0.0, n_frames=seq.n_frames,
-                       sha256=file_sha256(shard), size=shard.stat().st_size,
-                       content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
-                       metrics=seq.attrs.get("metrics", {}), meta=meta), prov))
-
-    def _row_ok(self, res: TaskResult, prov: dict) -> dict:
-        return {"status": "ok", "fingerprint": res.fingerprint, "provenance": prov,
-                "shard": f"{res.stage}/{res.seq_id}.h5", "size": res.size, "sha256": res.sha256,
-                "content_hash": res.content_hash, "n_frames": res.n_frames, "meta": res.meta,
-                "stats": res.stats, "metrics": res.metrics}
+        self.manifest.set_row(stage, seq_id, ok_row(result_of(seq, stage, shard, fp), prov))
 
     # --- running --------------------------------------------------------------------------
     def run(self, submit_all, *, progress: bool = True, executor_name: str = "serial",
@@ -270,7 +264,7 @@ class Build:
                     ok.add((s, res.seq_id))
                     summ.done += 1
                     summ.frames += res.n_frames
-                    self.manifest.set_row(s, res.seq_id, self._row_ok(res, item.provenance))
+                    self.manifest.set_row(s, res.seq_id, ok_row(res, item.provenance))
                 else:
                     summ.failed += 1
                     summ.failures.append((res.seq_id, res.error_path, res.error))

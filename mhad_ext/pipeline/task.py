@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..errors import MhadExtError
 from ..sequence import Sequence
@@ -50,6 +51,19 @@ class TaskResult:
     error_path: str = ""
 
 
+META_KEYS = ("subject", "action", "repetition", "kinect")
+
+
+def result_of(seq: Sequence, stage: str, shard: Path, fingerprint: str,
+              seconds: float = 0.0) -> TaskResult:
+    """The manifest facts of a sequence just written to ``shard`` (hashes, stats, metrics)."""
+    return TaskResult(stage, seq.id, True, fingerprint, seconds, n_frames=seq.n_frames,
+                      sha256=file_sha256(shard), size=shard.stat().st_size,
+                      content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
+                      metrics=seq.attrs.get("metrics", {}),
+                      meta={k: seq.attrs[k] for k in META_KEYS if k in seq.attrs})
+
+
 def run_task(task: Task) -> TaskResult:
     """Compute and write one shard; never raises for bad data (the failure is returned)."""
     t0 = time.perf_counter()
@@ -69,15 +83,8 @@ def run_task(task: Task) -> TaskResult:
         seq.attrs["_provenance"] = task.provenance
         write_shard(task.out_path, [seq], dataset=task.dataset,
                     dataset_version=task.dataset_version, stage=task.stage)
-        from pathlib import Path
-
-        meta = {k: seq.attrs[k] for k in ("subject", "action", "repetition", "kinect")
-                if k in seq.attrs}
-        return TaskResult(task.stage, task.seq_id, True, task.fingerprint,
-                          time.perf_counter() - t0, n_frames=seq.n_frames,
-                          sha256=file_sha256(task.out_path), size=Path(task.out_path).stat().st_size,
-                          content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
-                          metrics=seq.attrs.get("metrics", {}), meta=meta)
+        return result_of(seq, task.stage, Path(task.out_path), task.fingerprint,
+                         time.perf_counter() - t0)
     except MhadExtError as e:
         return TaskResult(task.stage, task.seq_id, False, task.fingerprint,
                           time.perf_counter() - t0, error=str(e), error_path=e.path or "")
