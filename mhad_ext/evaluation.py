@@ -132,16 +132,23 @@ def filter_params_for(attrs: dict, params: dict | None = None) -> dict:
     return out
 
 
+#: the models each model-based method needs, known even when its module cannot be imported (so a
+#: report says the same thing with or without the optional PyTorch installed)
+MODEL_NEEDS = {"ae": ("ae",), "kf-a": ("ae",), "tkf-a": ("ae",), "tkf-r": ("ae",),
+               "brace": ("brace",)}
+
+
 def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:
     """(outputs, seconds, skipped reasons) of the methods ``names`` on one sequence."""
     _load_optional_methods()
     outputs, seconds, skipped = {}, {}, {}
     for name in names:
         m = METHODS.get(name)
-        if m is None:
+        needs = m.needs if m is not None else MODEL_NEEDS.get(name, ())
+        missing = [n for n in needs if n not in ctx.models]
+        if m is None and not missing:
             skipped[name] = "not available (its module or optional dependency is missing)"
             continue
-        missing = [n for n in m.needs if n not in ctx.models]
         if missing:
             how = {"ae": "--model (mhad_ext train-ae)", "brace": "--brace-model or --cross-subject"}
             skipped[name] = (f"needs a trained {' and '.join(missing)} model ("

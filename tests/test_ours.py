@@ -297,6 +297,7 @@ SMALL = dict(width=16, dilations=[1, 2, 4], window_frames=48, step_frames=16, lr
 
 
 def test_denoiser_trains_is_seeded_and_round_trips(tmp_path):
+    pytest.importorskip("torch", reason='PyTorch not installed (pip install "mhad-ext[enhance]")')
     pairs = _training_pairs(range(4), bias_deg=30.0)
     losses = []
     model = train_brace(pairs, fps=FPS, seed=7, camera_centre_mm=CAMERA, epochs=12,
@@ -324,6 +325,7 @@ def test_denoiser_trains_is_seeded_and_round_trips(tmp_path):
 
 
 def test_full_method_learns_what_the_geometry_cannot():
+    pytest.importorskip("torch", reason='PyTorch not installed (pip install "mhad-ext[enhance]")')
     train = _training_pairs(range(8), bias_deg=45.0)
     test = _training_pairs(range(50, 53), bias_deg=45.0)
     model = train_brace(train, fps=FPS, seed=0, camera_centre_mm=CAMERA, epochs=40, **SMALL)
