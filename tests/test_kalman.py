@@ -350,4 +350,29 @@ def test_defaults_on_the_published_dmocap():
     assert raw == pytest.approx(96.26, abs=0.05)
     assert error(filter_sequences(dmocap, method=kf, fps=FPS)) == pytest.approx(94.17, abs=0.05)
     assert error(filter_sequences(dmocap, method=tkf, fps=FPS, adaptive=True)) == \
+        pytest.approx(74.75, abs=0.05)
+    strict = AdaptiveLimits(contain_prediction=False)          # Loumponias et al. exactly
+    assert error(filter_sequences(dmocap, method=tkf, fps=FPS, adaptive=strict)) == \
         pytest.approx(74.54, abs=0.05)
+
+
+def test_adaptive_limits_contain_the_prediction_so_sparse_data_cannot_run_away():
+    """50 % drop-out, σ = 10 mm, a fast 0.8 Hz swing: the strict limits of Loumponias et al.
+    lose the measurements for good; the default guard keeps the error bounded, and with a
+    half-width that follows the motion (c ≥ 2) the guard never acts."""
+    rng = np.random.default_rng(0)
+    t = np.arange(600) / FPS
+    truth = 400.0 * np.sin(2 * np.pi * 0.8 * t)[:, None] * np.ones((1, 4))
+    y = truth + rng.normal(0, 10, truth.shape)
+    y[rng.random(truth.shape) < 0.5] = np.nan
+    params = dict(fps=FPS, q=3e6, r=100.0)
+
+    def err(**limits):
+        return np.abs(tkf(y, adaptive=AdaptiveLimits(**limits), **params) - truth)
+
+    assert err(contain_prediction=False).max() > 1e4          # measured: 3.1e5 mm
+    assert err(c=1.0, contain_prediction=False).max() > 1e4   # measured: 1.7e5 mm
+    assert err().max() < 1200.0                               # measured: 1076 mm
+    assert err(c=1.0).mean() < 100.0                          # measured: 69 mm
+    assert np.array_equal(err(c=3.0), err(c=3.0, contain_prediction=False))
+    assert err(c=3.0).mean() < 1.25 * np.abs(kf(y, **params) - truth).mean()  # 29.7 vs 26.0

@@ -38,7 +38,8 @@ the authors' published front-facing D-Mocap of subjects S01 and S02 (the dataFor
 pairs: 110 sequences, 23,839 frames × 16 joints), mean Euclidean joint error over all frames and
 joints: 96.3 mm raw, 94.2 mm after ``kf`` (a flat optimum along q/r ≈ 2000–4000 s⁻³ over a grid
 of q in 2e5…5e7 and r in 100…10000), 79.6 mm after ``kf(rts=True)``, 74.5 mm after
-``tkf(adaptive=True)`` and 68.4 mm with ``rts=True`` as well. On that data the TKF gets better as c shrinks (c = 1: 90.9 mm,
+``tkf(adaptive=True)`` and 68.4 mm with ``rts=True`` as well (74.7 and 68.6 mm with the guard
+of ``AdaptiveLimits.contain_prediction``, added later). On that data the TKF gets better as c shrinks (c = 1: 90.9 mm,
 c = 0.25: 83.4 mm, c = 0.05: 74.5 mm), because D-Mocap's gross outliers are themselves the
 largest steps |Δy| in the window and so widen the limits exactly when they should hold; with
 small c the half-width is the 3σ floor most of the time. On the mocap of the same sequences
@@ -52,8 +53,13 @@ measurements are ignored too and the filter coasts at constant velocity for good
 200 mm, 0.25 Hz sine with σ = 30 mm censored at 195 mm runs away after its first peak. It does
 well where the true state stays near or inside the limits (a joint held against a range limit:
 68 % of samples censored, RMSE 3.7 mm against the KF's 7.3 mm, tests/test_kalman.py). Adaptive
-limits, centred on the last estimate, get there only if the predicted step Δt·v exceeds the
-half-width by several σ.
+limits, centred on the last estimate, get there when the predicted step Δt·v exceeds the
+half-width by several σ: with sparse measurements and a small σ (CMU with 50 % drop-out,
+r = 100 mm²) the filter ran away to metres. So by default (``AdaptiveLimits.contain_prediction``)
+the adaptive limits are widened, at the steps where the prediction falls outside them, to
+contain it with its innovation's 3σ gate z ± 3·√(H·P⁻·Hᵀ + r). That bounds the error; it does
+not make a narrow half-width track fast motion, because the clipping still bounds each
+correction (raise ``c`` for clean, fast data: tests/test_kalman.py).
 
 Speed (bench/bench_kalman.py, 10,000 frames × 48 channels, 2 cores): ``kf`` about 0.1 s,
 ``tkf`` 0.25–0.3 s, filterpy with one ``KalmanFilter`` per channel 9–10 s.
@@ -116,11 +122,21 @@ class AdaptiveLimits:
     min_half_width_mm : float or None
         Lower bound of h_k in mm, so a still joint or the first frames never make the limits
         collapse onto the estimate. None (default) means 3σ = 3·√r.
+    contain_prediction : bool
+        Where the prediction z falls outside the limits, widen them to contain
+        z ± 3·√(H·P⁻·Hᵀ + r), at least ``min_half_width_mm`` (default True). Without it, a predicted step Δt·v larger than
+        the half-width puts z outside the limits, p_un → 0, the gain → 0, and the filter coasts
+        away from its measurements for good (see the module docstring). With sparse
+        measurements and a small σ that happens within a few frames: on CMU with 50 % drop-out
+        (30 Hz, r = 100 mm², q = 3e6) the per-coordinate RMSE was 18 m without the guard and
+        91 mm with it, while on the published D-Mocap of S01–S02 the guard changes the mean
+        error by 0.2 mm (74.54 → 74.75 mm). False gives the limits of Loumponias et al.
     """
 
     c: float = 0.05
     window_frames: int = 60
     min_half_width_mm: float | None = None
+    contain_prediction: bool = True
 
     def __post_init__(self):
         if not (np.isfinite(self.c) and self.c > 0):
@@ -250,6 +266,11 @@ def tkf(z, *, fps: float, q: float = DEFAULT_Q_MM2_S3, r: float = DEFAULT_R_MM2,
             limits_k = limits[k] if varying else limits
         if k:
             p, v, ppp, ppv, pvv = _predict(p, v, ppp, ppv, pvv, c)
+        if adaptive is not None and adaptive.contain_prediction:
+            gate = np.maximum(floor_mm, 3.0 * np.sqrt(ppp + c.r))   # 3σ of the innovation
+            outside = (p < limits_k[0]) | (p > limits_k[1])
+            limits_k = np.where(outside, np.stack([np.minimum(limits_k[0], p - gate),
+                                                   np.maximum(limits_k[1], p + gate)]), limits_k)
         y = m.y[k]
         if clip and adaptive is not None:
             y = np.minimum(np.maximum(y, limits_k[0]), limits_k[1])
