@@ -91,10 +91,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--stage", help="stage to evaluate (default: the final stage)")
     e.add_argument("--methods", default=None, help="comma-separated (default: all)")
     e.add_argument("--model", help="a trained autoencoder (mhad_ext train-ae) for ae, kf-a, "
-                   "tkf-a, tkf-r")
+                   "tkf-a, tkf-a-bones, tkf-r")
     e.add_argument("--brace-model", help="a trained BRACE model for the brace method")
-    e.add_argument("--cross-subject", action="store_true", help="train BRACE per subject on "
-                   "the other subjects' pairs (the model never sees the evaluated subject)")
+    e.add_argument("--cross-subject", action="store_true", help="per subject, train BRACE "
+                   "and the autoencoder on the other subjects' data only (neither model sees "
+                   "the evaluated subject; --model / --brace-model replace that kind) and "
+                   "evaluate the subject with them; the autoencoders are saved as "
+                   "OUT/models/ae_heldout_S<NN>.pt and reused only when trained on the same "
+                   "data with the same settings")
+    e.add_argument("--ae-train", action="append", metavar="PATH", help="with --cross-subject: "
+                   "clean mocap added to every fold's autoencoder training (repeatable), "
+                   "each sequence's reference field; e.g. a CMU build with --set "
+                   "cmu.skeleton=MHAD16P --set cmu.floor=min_foot (its OUT/cmu_simulated/"
+                   "<version>/simulate folder, field clean)")
+    e.add_argument("--ae-epochs", type=int, metavar="N", help="with --cross-subject: training "
+                   "epochs of each fold's autoencoder (default 100; windows of 120 frames "
+                   "every 20 frames, batch 16, Adam lr 3e-4, 1 torch thread)")
     e.add_argument("--out", help="report folder (default: PATH/evaluation)")
 
     k = sub.add_parser("card", help="write DATASET_CARD.md from a dataset version's manifest")
@@ -351,7 +363,19 @@ def cmd_train_ae(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    """``mhad_ext evaluate PATH [--methods ...] [--model AE.pt] [--brace-model B]
+    [--cross-subject [--ae-train PATH ...] [--ae-epochs N]] [--out DIR]``: every method on every
+    sequence, scored against the reference; report.md / report.json / figures in DIR."""
+    from .errors import ConfigError
     from .evaluation import DEFAULT_METHODS, evaluate_dataset
+
+    if (args.ae_train or args.ae_epochs is not None) and not args.cross_subject:
+        raise ConfigError("--ae-train and --ae-epochs set the per-subject autoencoder training "
+                          "of --cross-subject", fix="add --cross-subject, or train a model with "
+                          "`mhad_ext train-ae` and pass it with --model")
+    if args.ae_epochs is not None and args.ae_epochs < 1:
+        raise ConfigError(f"--ae-epochs must be a positive number of epochs, got {args.ae_epochs}",
+                          fix="e.g. --ae-epochs 100")
 
     models = {}
     if args.model:
@@ -363,8 +387,12 @@ def cmd_evaluate(args) -> int:
 
         models["brace"] = load_brace(args.brace_model)
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else DEFAULT_METHODS
+    ae_training = {"extra_train": tuple(args.ae_train or ()), "progress": True}
+    if args.ae_epochs is not None:
+        ae_training["epochs"] = args.ae_epochs
     r = evaluate_dataset(args.path, stage=args.stage, methods=methods, models=models,
-                         out_dir=args.out, cross_subject=args.cross_subject)
+                         out_dir=args.out, cross_subject=args.cross_subject,
+                         ae_training=ae_training)
     for name, why in r["skipped"].items():
         print(f"skipped {name}: {why}")
     return 0

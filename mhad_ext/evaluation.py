@@ -3,10 +3,14 @@ reference, and write ``report.md``, ``report.json`` and figures.
 
 Methods are registered in :data:`METHODS` by name (``raw``, ``kf``, ``kf-rts``, ``tkf``,
 ``tkf-rts``, and, when their modules and models are available, ``ae``, ``kf-a``, ``tkf-a``,
-``tkf-r`` and our own enhancer). Each takes the primary field (T, J, 3) mm with its mask and
-returns (T, J, 3) mm. Every metric uses only samples where both the method's output and the
-reference are valid; sequences are concatenated with a NaN frame between them, so per-frame
-metrics pool all frames and speeds never span two sequences.
+``tkf-a-bones``, ``tkf-r`` and our own enhancer). Each takes the primary field (T, J, 3) mm
+with its mask and returns (T, J, 3) mm. Every metric uses only samples where both the method's
+output and the reference are valid; sequences are concatenated with a NaN frame between them,
+so per-frame metrics pool all frames and speeds never span two sequences.
+
+A cross-subject evaluation (:func:`evaluate_dataset` with ``cross_subject=True``) runs each
+subject's sequences with models trained without that subject (:func:`cross_subject_brace`,
+:func:`cross_subject_ae`) and reports the figures per held-out subject as well.
 """
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ import numpy as np
 
 from . import metrics
 from .enhance import kalman
-from .errors import MhadExtError
+from .errors import ConfigError, MhadExtError
+from .sequence import id_parts
 from .skeletons import Skeleton
 
 # The paper's Table 2 (cm): corrupted / AE / TKF / KF-A / TKF-A / TKF-R per condition.
@@ -94,8 +99,8 @@ def _load_optional_methods() -> None:
             pass
 
 
-DEFAULT_METHODS = ("raw", "kf", "kf-rts", "tkf", "tkf-rts", "ae", "kf-a", "tkf-a", "tkf-r",
-                   "brace-nomodel", "brace")
+DEFAULT_METHODS = ("raw", "kf", "kf-rts", "tkf", "tkf-rts", "ae", "kf-a", "tkf-a", "tkf-a-bones",
+                   "tkf-r", "brace-nomodel", "brace")
 
 
 def camera_centre_of(seq) -> np.ndarray | None:
@@ -134,8 +139,8 @@ def filter_params_for(attrs: dict, params: dict | None = None) -> dict:
 
 #: the models each model-based method needs, known even when its module cannot be imported (so a
 #: report says the same thing with or without the optional PyTorch installed)
-MODEL_NEEDS = {"ae": ("ae",), "kf-a": ("ae",), "tkf-a": ("ae",), "tkf-r": ("ae",),
-               "brace": ("brace",)}
+MODEL_NEEDS = {"ae": ("ae",), "kf-a": ("ae",), "tkf-a": ("ae",), "tkf-a-bones": ("ae",),
+               "tkf-r": ("ae",), "brace": ("brace",)}
 
 
 def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:
@@ -219,6 +224,20 @@ def _cm(v_mm: float) -> str:
     return "–" if v_mm is None or not np.isfinite(v_mm) else f"{v_mm / 10:.2f}"
 
 
+def _paper_order(results: dict, paper: dict) -> list[str]:
+    """Whether our MPJPEs order the methods as the paper's Table 2 row does (ties skipped)."""
+    ranked = [m for m in sorted(paper, key=paper.get, reverse=True) if m in results]
+    if len(ranked) < 2:
+        return []
+    ours = sorted(ranked, key=lambda m: results[m]["mpjpe_mm"], reverse=True)
+    wrong = [f"{a} {_cm(results[a]['mpjpe_mm'])} ≤ {b} {_cm(results[b]['mpjpe_mm'])} cm"
+             for i, a in enumerate(ranked) for b in ranked[i + 1:]
+             if paper[a] > paper[b] and not results[a]["mpjpe_mm"] > results[b]["mpjpe_mm"]]
+    return ["", f"The paper's order of these methods (largest MPJPE first): "
+            f"{' > '.join(ranked)}; ours: {' > '.join(ours)}. "
+            + ("It holds." if not wrong else f"Out of the paper's order: {'; '.join(wrong)}.")]
+
+
 def render_report(results: dict, *, title: str, condition: str | None, skipped: dict,
                   skeleton: Skeleton, n_sequences: int, n_frames: int, notes=()) -> str:
     """report.md: tables shaped like the paper's Tables 1–6, ours beside the paper's."""
@@ -250,6 +269,7 @@ def render_report(results: dict, *, title: str, condition: str | None, skipped: 
                      f"{100 * r['coverage']:.0f} % |")
     for m, why in skipped.items():
         lines.append(f"| {m} | skipped: {why} | | {paper.get(m, '–')} | | | |")
+    lines += _paper_order(results, paper)
     lines += ["", "For the AWGN conditions the paper's \"corrupted\" column matches a per-coordinate "
               "RMSE, not a mean Euclidean error (about 1.6× larger); compare the columns "
               "accordingly.", ""]
@@ -290,8 +310,10 @@ def render_report(results: dict, *, title: str, condition: str | None, skipped: 
 
 
 def write_report(out_dir: Path, items: list[Scored], results: dict, *, title: str,
-                 condition: str | None, skipped: dict, skeleton: Skeleton, notes=()) -> Path:
-    """Write report.md, report.json and figures/ into ``out_dir`` (atomically per file)."""
+                 condition: str | None, skipped: dict, skeleton: Skeleton, notes=(),
+                 extra: dict | None = None) -> Path:
+    """Write report.md, report.json and figures/ into ``out_dir`` (atomically per file);
+    ``extra``: further top-level entries of report.json (e.g. ``per_subject``)."""
     from .atomic import write_text_atomic
 
     out_dir = Path(out_dir)
@@ -306,7 +328,8 @@ def write_report(out_dir: Path, items: list[Scored], results: dict, *, title: st
            "runtime": {m: {"ms_per_frame": r["ms_per_frame"]} for m, r in results.items()},
            "skipped": skipped,
            "paper": {"table2_cm": PAPER_TABLE2_CM.get(condition or ""),
-                     "table3_mhad_cm": PAPER_TABLE3_MHAD_CM if condition == "mhad" else None}}
+                     "table3_mhad_cm": PAPER_TABLE3_MHAD_CM if condition == "mhad" else None},
+           **(extra or {})}
     write_text_atomic(out_dir / "report.json", json.dumps(doc, indent=1, default=_jsonable) + "\n")
     _figures(out_dir / "figures", items, results, skeleton)
     return out_dir
@@ -403,6 +426,39 @@ def report_from_build(version_dir: Path, stage: str, log=print) -> Path | None:
     return out
 
 
+# ============================================================================================
+# cross-subject training: per held-out subject, models trained on the other subjects only
+# ============================================================================================
+
+AE_SKELETON = "mhad16"
+"""The joint set of the cross-subject autoencoders (the MHAD datasets' 16 joints)."""
+
+
+def subjects_of(ds, what: str = "cross-subject evaluation") -> dict[int, list[str]]:
+    """Subject → ids of its sequences, for the folds of a cross-subject evaluation.
+
+    Refuses (ConfigError) a sequence without a subject (neither an ``S<NN>_A<NN>_R<NN>`` id nor
+    a ``subject`` attribute) and a dataset of fewer than 2 subjects: each fold holds one subject
+    out and trains on the others."""
+    by_subject: dict[int, list[str]] = {}
+    for seq in ds:
+        if seq.subject is None:
+            raise ConfigError(f"{what}: sequence {seq.id} has no subject (its id is not "
+                              "S<NN>_A<NN>_R<NN> and it has no subject attribute), so it belongs "
+                              "to no fold", path=getattr(ds, "root", None),
+                              fix="evaluate a dataset of MHAD subjects, or leave out "
+                                  "--cross-subject")
+        by_subject.setdefault(int(seq.subject), []).append(seq.id)
+    if len(by_subject) < 2:
+        raise ConfigError(f"{what} needs at least 2 subjects (each fold holds one out and trains "
+                          f"on the others); this dataset has {len(by_subject)}"
+                          + (f" (S{next(iter(by_subject)):02d})" if by_subject else ""),
+                          path=getattr(ds, "root", None),
+                          fix="evaluate a dataset with two or more subjects, or give trained "
+                              "models (--model, --brace-model) instead of --cross-subject")
+    return dict(sorted(by_subject.items()))
+
+
 def cross_subject_brace(ds, *, seed: int = 0, log=print) -> dict:
     """Per subject, a BRACE model trained on every *other* subject's D-Mocap → mocap pairs."""
     from .enhance import ours
@@ -422,21 +478,281 @@ def cross_subject_brace(ds, *, seed: int = 0, log=print) -> dict:
     return models
 
 
+def _open_training(spec):
+    """(Dataset, field or None) of one ``extra_train`` item: a path or Dataset, or a
+    (path or Dataset, field) pair. A stage folder inside a version folder opens through the
+    version's manifest, so the training provenance names the dataset and version, not a path."""
+    from .dataset import Dataset, open_dataset
+    from .shards.manifest import MANIFEST_NAME
+
+    item, field_name = spec if isinstance(spec, tuple) else (spec, None)
+    if isinstance(item, Dataset):
+        return item, field_name
+    p = Path(item)
+    if p.is_dir() and not (p / MANIFEST_NAME).is_file() and (p.parent / MANIFEST_NAME).is_file():
+        return open_dataset(p.parent, stage=p.name), field_name
+    return open_dataset(p), field_name
+
+
+def _json_normal(v):
+    return json.loads(json.dumps(v, sort_keys=True, default=_jsonable))
+
+
+def _ae_settings(*, epochs, window_frames, step_frames, lr, batch_size, alpha_l1, dropout,
+                 seed) -> dict:
+    """What a cached fold model must have been trained with (beside its data fingerprints)."""
+    from .enhance.autoencoder import N_HIDDEN, WIDTH_FRAMES
+
+    return {"epochs": int(epochs), "batch_size": int(batch_size), "lr": float(lr),
+            "betas": [0.9, 0.999], "alpha_l1": float(alpha_l1), "dropout": float(dropout),
+            "seed": int(seed), "n_hidden": N_HIDDEN, "width": WIDTH_FRAMES,
+            "window_frames": int(window_frames)}
+
+
+def _cache_mismatch(model, *, settings: dict, step_frames: int, held_out: int,
+                    fingerprints: list) -> list[str]:
+    """What differs between a saved fold model and the one that would be trained now."""
+    from . import __version__
+
+    want = {"skeleton": AE_SKELETON, "held-out subject": held_out, "step_frames": step_frames,
+            "mhad_ext version": __version__, "training data (fingerprints)": fingerprints}
+    have = {"skeleton": model.name, "held-out subject": model.training.get("held_out_subject"),
+            "step_frames": model.training.get("step_frames"),
+            "mhad_ext version": model.versions.get("mhad_ext"),
+            "training data (fingerprints)": model.training.get("fingerprints")}
+    want.update(settings)
+    have.update({k: model.hyperparameters.get(k) for k in settings})
+    return [k for k in want if _json_normal(want[k]) != _json_normal(have[k])]
+
+
+def cross_subject_ae(ds, *, extra_train=(), epochs: int = 100, window_frames: int = 120,
+                     step_frames: int = 20, lr: float = 3e-4, batch_size: int = 16,
+                     alpha_l1: float = 0.01, dropout: float = 0.2, seed: int = 0,
+                     model_dir=None, train_threads: int | None = 1, progress: bool = False,
+                     log=print) -> dict:
+    """Per subject of ``ds``, an MHAD16 autoencoder that never saw that subject.
+
+    Each fold's model is trained (:func:`~.enhance.autoencoder.train_autoencoder`) on windows
+    of the mocap (each sequence's reference field) of every *other* subject of ``ds``, plus the
+    clean mocap of ``extra_train``: datasets (paths anything ``open_dataset`` opens, or
+    Datasets), each optionally as a ``(path, field)`` pair; without a field, each sequence's
+    reference (``clean`` of a CMU simulation built with ``cmu.skeleton=MHAD16P``,
+    ``cmu.floor=min_foot``). Windows of ``window_frames`` every ``step_frames`` frames; Adam
+    with ``lr`` for ``epochs`` passes in batches of ``batch_size``, L1 sparsity ``alpha_l1``,
+    input dropout ``dropout``, ``seed``. The defaults are bench/eval_latent_published.py's:
+    120-frame windows because the published sequences are short (median 188 frames at 30 Hz),
+    lr 3e-4 because at the paper's 1e-3 the loss on a few hundred windows jumps up every few
+    dozen epochs. Training runs on ``train_threads`` torch threads (1: the run is reproducible
+    bit for bit and a shared 2-core machine is not oversubscribed; None = torch's setting).
+
+    Every model records its training data (the fingerprints and content hashes of the
+    sequences used), its settings, ``held_out_subject``, ``step_frames``, ``torch_threads`` and
+    ``seconds``. With ``model_dir``, each is saved as ``model_dir/ae_heldout_S<NN>.pt``; an
+    existing file is reused only if its recorded training data, settings, held-out subject and
+    mhad_ext version equal what would be trained now, otherwise it is retrained and overwritten
+    atomically, so the cache never serves a stale model.
+
+    Raises ConfigError for fewer than 2 subjects, a sequence without a subject, or
+    ``extra_train`` data of a held-out subject (an MHAD id ``S<NN>_…`` of that subject).
+    Returns {subject: MotionModel}.
+    """
+    import torch
+
+    from .enhance.autoencoder import MotionModel, train_autoencoder, windows_from_shards
+
+    if isinstance(ds, (str, Path)):
+        ds = _open_training(ds)[0]
+    by_subject = subjects_of(ds, "cross-subject autoencoder training")
+    extra_windows, extra_used = [], []
+    for spec in extra_train:
+        extra, field_name = _open_training(spec)
+        w, used = windows_from_shards([extra], field=field_name, skeleton=AE_SKELETON,
+                                      window=window_frames, step=step_frames)
+        extra_windows.append(w)
+        extra_used += used
+    settings = _ae_settings(epochs=epochs, window_frames=window_frames, step_frames=step_frames,
+                            lr=lr, batch_size=batch_size, alpha_l1=alpha_l1, dropout=dropout,
+                            seed=seed)
+    models = {}
+    for test in by_subject:
+        others = [i for s, ids in by_subject.items() if s != test for i in ids]
+        w, used = windows_from_shards([ds.filter(ids=others)], skeleton=AE_SKELETON,
+                                      window=window_frames, step=step_frames)
+        used = extra_used + used
+        for u in used:
+            if id_parts(u["id"]).get("subject") == test:
+                raise ConfigError(f"the autoencoder for held-out subject S{test:02d} would train "
+                                  f"on {u['id']} of {u['dataset']}, a sequence of that subject",
+                                  fix="leave that dataset out of the extra training data "
+                                      "(--ae-train): the evaluated dataset's other subjects are "
+                                      "used already")
+        windows = np.concatenate(extra_windows + [w])
+        path = None if model_dir is None else Path(model_dir) / f"ae_heldout_S{test:02d}.pt"
+        model = None
+        if path is not None and path.is_file():
+            try:
+                cached = MotionModel.load(path, skeleton=AE_SKELETON)
+            except MhadExtError as e:
+                log(f"retraining {path.name}: the file cannot be reused ({e})")
+            else:
+                differs = _cache_mismatch(cached, settings=settings, step_frames=step_frames,
+                                          held_out=test, fingerprints=used)
+                if differs:
+                    log(f"retraining {path.name}: its recorded {', '.join(differs)} differ from "
+                        "this run's")
+                else:
+                    log(f"reusing {path}: same training data and settings")
+                    model = cached
+        if model is None:
+            log(f"training the autoencoder for held-out subject S{test:02d}: {len(windows)} "
+                f"windows of {window_frames} frames from {len(used)} sequences, {epochs} epochs")
+            threads = torch.get_num_threads()
+            t0 = time.perf_counter()
+            try:
+                if train_threads:
+                    torch.set_num_threads(int(train_threads))
+                model = train_autoencoder(
+                    windows, AE_SKELETON, epochs=epochs, batch_size=batch_size, lr=lr,
+                    alpha_l1=alpha_l1, dropout=dropout, seed=seed, fingerprints=used,
+                    progress=progress)
+                model.training.update(held_out_subject=int(test), step_frames=int(step_frames),
+                                      torch_threads=torch.get_num_threads(),
+                                      seconds=time.perf_counter() - t0)
+            except ValueError as e:
+                raise MhadExtError(f"training the autoencoder for held-out subject "
+                                   f"S{test:02d}: {e}", path=getattr(ds, "root", None),
+                                   fix="check the training data and settings (--ae-train, "
+                                       "--ae-epochs)") from e
+            finally:
+                torch.set_num_threads(threads)
+            if path is not None:
+                model.save(path)
+        models[test] = model
+    return models
+
+
+def ae_training_notes(models: dict, model_dir=None) -> list[str]:
+    """Markdown lines saying what each fold's autoencoder was trained on, read from what the
+    models recorded (so the report cannot describe another training than the one used)."""
+    lines = []
+    for test, model in sorted(models.items()):
+        groups: dict[tuple, dict] = {}
+        for u in model.training.get("fingerprints", []):
+            g = groups.setdefault((u["dataset"], u["field"]),
+                                  {"sequences": 0, "windows": 0, "subjects": set()})
+            g["sequences"] += 1
+            g["windows"] += int(u["windows"])
+            subject = id_parts(u["id"]).get("subject")
+            if subject is not None:
+                g["subjects"].add(subject)
+        parts = []
+        for (dataset, field_name), g in groups.items():
+            who = (f"subject{'s' if len(g['subjects']) > 1 else ''} "
+                   + ", ".join(f"S{s:02d}" for s in sorted(g["subjects"])) + ", "
+                   if g["subjects"] else "")
+            parts.append(f"  - `{field_name}` of {dataset}: {who}{g['sequences']} sequences, "
+                         f"{g['windows']} windows")
+        h, t = model.hyperparameters, model.training
+        where = f"`{Path(model_dir).name}/ae_heldout_S{test:02d}.pt`, " if model_dir else ""
+        secs = t.get("seconds")
+        took = (f"trained in {secs:.0f} s on {t.get('torch_threads')} torch thread(s)"
+                if secs is not None else "training time not recorded")
+        loss = (t.get("history") or [{}])[-1].get("loss")
+        lines.append(
+            f"- Autoencoder for **S{test:02d}** ({where}{took}): "
+            + f"{t.get('windows')} windows of {h.get('window_frames')} frames every "
+            f"{t.get('step_frames')} frames; {h.get('epochs')} epochs, "
+            f"batch {h.get('batch_size')}, "
+            f"Adam lr {h.get('lr'):g}, α {h.get('alpha_l1'):g}, dropout {h.get('dropout'):g}, "
+            f"seed {h.get('seed')}" + ("" if loss is None else f"; final loss {loss:.4g}")
+            + "; trained on:")
+        lines += parts
+    return lines
+
+
+def _fold_table(per_subject: dict, results: dict, condition: str | None) -> list[str]:
+    paper = PAPER_TABLE2_CM.get(condition or "", {})
+    labels = list(per_subject)
+    lines = ["MPJPE (cm) per held-out subject, each with its own fold's models:", "",
+             "| method | " + " | ".join(labels) + " | all | paper |",
+             "|---|" + "---|" * (len(labels) + 2)]
+    for m in results:
+        lines.append(f"| {m} | " + " | ".join(
+            _cm(per_subject[s]["methods"].get(m, {}).get("mpjpe_mm")) for s in labels)
+                     + f" | {_cm(results[m]['mpjpe_mm'])} | {paper.get(m, '–')} |")
+    return lines + [""]
+
+
 def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
-                     out_dir=None, params=None, cross_subject=False, log=print) -> dict:
+                     out_dir=None, params=None, cross_subject=False, ae_training=None,
+                     log=print) -> dict:
     """Run ``methods`` on every sequence of the dataset at ``path`` and write the report.
 
-    With ``cross_subject``, BRACE is trained per subject on the other subjects' pairs (the
-    model never sees the subject it is evaluated on).
+    ``models``: trained models by kind (``"ae"``, ``"brace"``) used for every sequence.
+    With ``cross_subject``, each subject's sequences are evaluated with models that never saw
+    that subject: per subject, BRACE (:func:`cross_subject_brace`, if ``brace`` is asked for)
+    and the autoencoder (:func:`cross_subject_ae`, if an autoencoder method is asked for and
+    PyTorch is installed) are trained on the other subjects' data, unless ``models`` gives
+    that kind. ``ae_training``: keywords of :func:`cross_subject_ae` (e.g. ``extra_train``,
+    ``epochs``); its fold models go to ``out_dir/models/`` by default. The report's notes say
+    what each fold trained on and give the MPJPE per held-out subject; ``per_subject`` in the
+    returned dict and in report.json holds the same per subject.
+
+    Returns {"results", "skipped", "out_dir", "condition", "per_subject", "fold_models"}.
     """
     from .dataset import open_dataset
 
     ds = open_dataset(path, stage=stage)
-    fold_models = {}
-    if cross_subject and "brace" in methods:
-        fold_models = {s: {**(models or {}), "brace": m}
-                       for s, m in cross_subject_brace(ds, log=log).items()}
-    items, skipped = [], {}
+    out_dir = Path(out_dir or Path(ds.root) / "evaluation")
+    models = dict(models or {})
+    fold_models: dict = {}
+    notes: list[str] = []
+    by_subject = {}
+    if cross_subject:
+        by_subject = subjects_of(ds)
+        fold_models = {s: dict(models) for s in by_subject}
+        labels = ", ".join(f"S{s:02d}" for s in by_subject)
+        notes += ["## Cross-subject folds", "",
+                  f"Subjects {labels}: each subject's sequences were run with models trained "
+                  "without any sequence of that subject.", ""]
+        if "brace" in methods and "brace" not in models:
+            for s, m in cross_subject_brace(ds, log=log).items():
+                fold_models[s]["brace"] = m
+            for s in by_subject:
+                others = [t for t in by_subject if t != s]
+                notes.append(f"- BRACE for **S{s:02d}**: the D-Mocap → mocap pairs of "
+                             + ", ".join(f"S{t:02d}" for t in others) + " ("
+                             + f"{sum(len(by_subject[t]) for t in others)} sequences), seed 0.")
+        wants_ae = any("ae" in MODEL_NEEDS.get(m, ()) for m in methods)
+        if wants_ae and "ae" not in models:
+            try:
+                from .enhance import autoencoder  # noqa: F401  (PyTorch is optional)
+            except ImportError:
+                log("cross-subject: no autoencoder training (PyTorch is not installed)")
+            else:
+                kw = {"model_dir": out_dir / "models", **(ae_training or {})}
+                ae_models = cross_subject_ae(ds, log=log, **kw)
+                for s, m in ae_models.items():
+                    fold_models[s]["ae"] = m
+                notes += ae_training_notes(ae_models, kw["model_dir"])
+        elif wants_ae:
+            seen = sorted({id_parts(u.get("id", "")).get("subject")
+                           for u in getattr(models["ae"], "training", {}).get("fingerprints", [])}
+                          & set(by_subject))
+            notes.append("- Autoencoder: the one given (--model) for every subject"
+                         + ("; its training data include subject(s) "
+                            + ", ".join(f"S{s:02d}" for s in seen)
+                            + ", so its figures for them are in-sample" if seen else "") + ".")
+        notes += ["", "No parameter was fitted or tuned on the evaluated subject by this "
+                  "evaluation: the models above are trained per fold without it, and every other "
+                  "parameter (the filters' q, r and adaptive limits; the latent methods' Adam "
+                  "steps, step size and bone-length weight) is a fixed library default. Those "
+                  "defaults were chosen earlier on the authors' published front D-Mocap (the "
+                  "filters' on S01 and S02 together, the latent methods' on S02 with a model "
+                  "trained on CMU + S02: see mhad_ext.enhance.kalman and "
+                  "mhad_ext.enhance.latent), so on that sample they are not independent of the "
+                  "evaluated subjects.", ""]
+    items, subjects, skipped = [], [], {}
     skeleton = None
     attrs = {}
     for seq in ds:
@@ -449,17 +765,30 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
         skeleton = skeleton or Skeleton(f"{ds.name}:{seq.n_joints}", seq.joint_names, seq.parents)
         attrs = attrs or seq.attrs
         ctx = EvalContext(fps=seq.fps, skeleton=skeleton, models=fold_models.get(
-            seq.subject, models or {}), camera_centre_mm=camera_centre_of(seq),
+            seq.subject, models), camera_centre_mm=camera_centre_of(seq),
             params=filter_params_for(seq.attrs, params))
         outputs, seconds, skip = run_methods(seq.positions, seq.mask, ctx, methods)
         skipped.update(skip)
         items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,
                             seq.reference_positions.astype(np.float64), seq.reference_mask,
                             outputs, seconds))
+        subjects.append(seq.subject)
     results = score(items, skeleton)
     condition = condition_of(ds.name, attrs)
-    out_dir = Path(out_dir or Path(ds.root) / "evaluation")
+    per_subject = {}
+    for s in by_subject:
+        part = [i for i, t in zip(items, subjects) if t == s]
+        r = score(part, skeleton)
+        per_subject[f"S{s:02d}"] = {
+            "n_sequences": len(part), "n_frames": sum(len(i.x) for i in part),
+            "methods": {m: {k: v[k] for k in ("mpjpe_mm", "rmse_coord_mm", "bone_error_mm",
+                                              "ms_per_frame")} for m, v in r.items()}}
+    if per_subject:
+        notes += _fold_table(per_subject, results, condition)
+    extra = {"per_subject": per_subject} if per_subject else {}
     write_report(out_dir, items, results, title=f"{ds.name} {ds.version} ({ds.stage})",
-                 condition=condition, skipped=skipped, skeleton=skeleton)
+                 condition=condition, skipped=skipped, skeleton=skeleton, notes=notes,
+                 extra=extra)
     log(f"evaluation of {len(items)} sequences written to {out_dir}")
-    return {"results": results, "skipped": skipped, "out_dir": out_dir, "condition": condition}
+    return {"results": results, "skipped": skipped, "out_dir": out_dir, "condition": condition,
+            "per_subject": per_subject, "fold_models": fold_models}
