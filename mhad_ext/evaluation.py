@@ -61,15 +61,23 @@ class EvalContext:
     params: dict = field(default_factory=dict)
 
 
+def filter_kw(ctx: EvalContext, tobit: bool) -> dict:
+    """The KF / TKF keywords (fps, q, r and, for the TKF, the adaptive limits) from
+    ``ctx.params`` (``q`` mm²/s³, ``r`` mm², ``tkf_c``, ``tkf_window_frames``), so that every
+    method built on a filter (kf, tkf, kf-a, tkf-a, tkf-r, ...) uses the same one."""
+    p = ctx.params
+    kw = {"fps": ctx.fps, "q": p.get("q", kalman.DEFAULT_Q_MM2_S3),
+          "r": p.get("r", kalman.DEFAULT_R_MM2)}
+    if tobit:
+        kw["adaptive"] = kalman.AdaptiveLimits(c=p.get("tkf_c", 0.05),
+                                               window_frames=p.get("tkf_window_frames", 60))
+    return kw
+
+
 def _kalman(rts: bool, tobit: bool):
     def run(x, mask, ctx: EvalContext):
-        p = ctx.params
-        kw = dict(fps=ctx.fps, q=p.get("q", kalman.DEFAULT_Q_MM2_S3),
-                  r=p.get("r", kalman.DEFAULT_R_MM2), mask=mask, rts=rts)
-        if tobit:
-            return kalman.tkf(x, adaptive=kalman.AdaptiveLimits(
-                c=p.get("tkf_c", 0.05), window_frames=p.get("tkf_window_frames", 60)), **kw)
-        return kalman.kf(x, **kw)
+        return (kalman.tkf if tobit else kalman.kf)(x, mask=mask, rts=rts,
+                                                    **filter_kw(ctx, tobit))
     return run
 
 
@@ -176,9 +184,29 @@ def _concat(arrays: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([a for arr in arrays for a in (arr, pad)][:-1])
 
 
+def drop_partial(items: list[Scored], skipped: dict) -> None:
+    """Remove, in place, the outputs of methods that ran on only some of ``items`` (a pooled
+    score over a different set of sequences would not compare), and say so in ``skipped``."""
+    names = {n for i in items for n in i.outputs}
+    for name in sorted(names):
+        ran = sum(name in i.outputs for i in items)
+        if ran < len(items):
+            why = skipped.get(name, "")
+            skipped[name] = (f"ran on {ran} of {len(items)} sequences, so it is not scored"
+                             + (f"; on the others: {why}" if why else ""))
+            for i in items:
+                i.outputs.pop(name, None)
+                i.seconds.pop(name, None)
+
+
 def score(items: list[Scored], skeleton: Skeleton) -> dict:
-    """Pooled metrics per method over all ``items`` (see the module docstring)."""
+    """Pooled metrics per method over all ``items`` (see the module docstring); a method must
+    have run on every item (:func:`drop_partial`)."""
     names = [n for n in items[0].outputs]
+    missing = [n for n in names if any(n not in i.outputs for i in items)]
+    if missing or any(set(i.outputs) - set(names) for i in items):
+        raise ValueError(f"score: methods {missing or 'beyond the first item'} did not run on "
+                         "every sequence; call drop_partial first.")
     ref = _concat([i.ref for i in items])
     ref_mask = _concat([i.ref_mask for i in items])
     frames = sum(len(i.x) for i in items)
@@ -218,6 +246,16 @@ def condition_of(dataset: str, attrs: dict) -> str | None:
             return f"dropout{int(round(c['dropout_rate'] * 100))}"
         return None
     return "mhad" if "mhad" in dataset.lower() else None
+
+
+def _cpu_note() -> str:
+    import os
+    import sys
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    torch = sys.modules.get("torch")
+    threads = f", {torch.get_num_threads()} PyTorch thread(s)" if torch is not None else ""
+    return f"{cores} CPU core(s){threads}"
 
 
 def _cm(v_mm: float) -> str:
@@ -289,7 +327,9 @@ def render_report(results: dict, *, title: str, condition: str | None, skipped: 
             lines.append(f"| {m} | " + " | ".join(f"{a[k]:.1f}" for k in angles)
                          + f" | {a['mean']:.1f} |")
         lines.append("")
-    lines += ["## Table 5: runtime", "", "| method | ms per frame (2 CPU cores) |", "|---|---|"]
+    lines += ["## Table 5: runtime", "", f"Wall-clock time of this run on {_cpu_note()}; the "
+              "filters and the autoencoder share the machine with whatever else ran.", "",
+              "| method | ms per frame |", "|---|---|"]
     for m, r in results.items():
         lines.append(f"| {m} | {r['ms_per_frame']:.3f} |")
     lines += [f"| tkf-a (paper, GTX 1080 + MATLAB) | {PAPER_TKF_A_MS_PER_FRAME:g} |", ""]
@@ -418,6 +458,7 @@ def report_from_build(version_dir: Path, stage: str, log=print) -> Path | None:
     skipped = {}
     for s in seqs:
         skipped.update(s.attrs.get("metrics", {}).get("skipped", {}))
+    drop_partial(items, skipped)
     results = score(items, skeleton)
     out = write_report(Path(version_dir) / "evaluation", items, results,
                        title=f"{ds.name} {ds.version}", skipped=skipped, skeleton=skeleton,
@@ -773,6 +814,7 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
                             seq.reference_positions.astype(np.float64), seq.reference_mask,
                             outputs, seconds))
         subjects.append(seq.subject)
+    drop_partial(items, skipped)
     results = score(items, skeleton)
     condition = condition_of(ds.name, attrs)
     per_subject = {}

@@ -28,6 +28,9 @@ from mhad_ext.stages.cmu import (
     subset_positions,
 )
 
+CMU_VERSION = load_pipeline(REPO / "pipelines" / "cmu_simulated.toml").version
+"""Every CMU pipeline shares the version of pipelines/cmu_simulated.toml."""
+
 PIPELINES = REPO / "pipelines"
 CONDITIONS = {"awgn70": (70.0, 0.0), "awgn100": (100.0, 0.0), "dropout25": (0.0, 0.25),
               "dropout50": (0.0, 0.5)}
@@ -130,7 +133,7 @@ def test_four_conditions_on_tiny_data(tmp_path):
     for cond, (sigma, rate) in CONDITIONS.items():
         _, summ = run(PIPELINES / f"cmu_{cond}.toml", raw, out)
         assert summ["cmu"].done == 2 and summ["simulate"].done == 2 and summ["simulate"].failed == 0
-        version_dir = out / f"cmu_simulated_{cond}" / "0.2.0"
+        version_dir = out / f"cmu_simulated_{cond}" / CMU_VERSION
         ds = open_dataset(version_dir, stage="simulate")
         assert ds.stage == "simulate" and ds.ids == ["cmu_77_01", "cmu_78_01"]
         seq = ds["cmu_77_01"]
@@ -165,8 +168,8 @@ def test_four_conditions_on_tiny_data(tmp_path):
     assert again["cmu"].skipped == 2 and again["simulate"].skipped == 2
     out2 = tmp_path / "out2"                                             # and a fresh build ...
     run(PIPELINES / "cmu_awgn100.toml", raw, out2)
-    a = open_dataset(out / "cmu_simulated_awgn100" / "0.2.0", stage="simulate")["cmu_78_01"]
-    b = open_dataset(out2 / "cmu_simulated_awgn100" / "0.2.0", stage="simulate")["cmu_78_01"]
+    a = open_dataset(out / "cmu_simulated_awgn100" / CMU_VERSION, stage="simulate")["cmu_78_01"]
+    b = open_dataset(out2 / "cmu_simulated_awgn100" / CMU_VERSION, stage="simulate")["cmu_78_01"]
     np.testing.assert_array_equal(a.positions, b.positions)              # ... draws the same
 
 
@@ -176,7 +179,7 @@ def test_default_pipeline_and_parameters(tmp_path):
     _, summ = run(PIPELINES / "cmu_simulated.toml", raw, out,
                   ["cmu.skeleton=MHAD16", "cmu.fps=60", "cmu.floor=min_foot"])
     assert summ["simulate"].done == 1
-    seq = open_dataset(out / "cmu_simulated" / "0.2.0", stage="cmu")["cmu_05_03"]
+    seq = open_dataset(out / "cmu_simulated" / CMU_VERSION, stage="cmu")["cmu_05_03"]
     assert seq.joint_names == MHAD16.joint_names and seq.fps == 60.0 and seq.n_frames == 120
     assert "phantom" not in seq.attrs
     sk = read_asf(asf)
@@ -246,7 +249,7 @@ def test_real_samples_build_into_all_four_conditions(tmp_path):
     for cond, (sigma, rate) in CONDITIONS.items():
         _, summ = run(PIPELINES / f"cmu_{cond}.toml", raw, out)
         assert summ["simulate"].done == 5 and summ["cmu"].failed == 0
-        vdir = out / f"cmu_simulated_{cond}" / "0.2.0"
+        vdir = out / f"cmu_simulated_{cond}" / CMU_VERSION
         sim, src = open_dataset(vdir), open_dataset(vdir, stage="cmu")
         assert sim.ids == ids
         for sid in ids:
@@ -266,9 +269,9 @@ def test_real_samples_build_into_all_four_conditions(tmp_path):
             assert "the per-coordinate RMSE (10.0 cm) matches the paper's" in note
     _, bvh = run(PIPELINES / "cmu_awgn70.toml", raw, tmp_path / "bvh",
                  ["cmu.prefer=bvh", "cmu.bvh_skip_frames=1"])
-    from_bvh = open_dataset(tmp_path / "bvh" / "cmu_simulated_awgn70" / "0.2.0",
+    from_bvh = open_dataset(tmp_path / "bvh" / "cmu_simulated_awgn70" / CMU_VERSION,
                             stage="cmu")["cmu_01_01"]
-    from_amc = open_dataset(out / "cmu_simulated_awgn70" / "0.2.0", stage="cmu")["cmu_01_01"]
+    from_amc = open_dataset(out / "cmu_simulated_awgn70" / CMU_VERSION, stage="cmu")["cmu_01_01"]
     assert from_bvh.attrs["format"] == "bvh" and from_bvh.n_frames == from_amc.n_frames
     legs = [CMU21P.index(n) for n in ("Phantom", "Hips", "LKnee", "RAnkle", "LToe", "Chest")]
     np.testing.assert_allclose(from_bvh.positions[:, legs], from_amc.positions[:, legs],
@@ -283,6 +286,13 @@ def test_bvh_rest_frame_is_flagged(tmp_path):
     raw = tmp_path / "raw"
     _link(bvh, raw / "01_01.bvh")
     _, summ = run(PIPELINES / "cmu_dropout25.toml", raw, tmp_path / "out")
-    seq = open_dataset(tmp_path / "out" / "cmu_simulated_dropout25" / "0.2.0", stage="cmu")[0]
+    seq = open_dataset(tmp_path / "out" / "cmu_simulated_dropout25" / CMU_VERSION, stage="cmu")[0]
     assert "bvh_skip_frames = 1" in seq.attrs["warnings"][0]
     assert cmu_stage.CMU_LENGTH_UNIT_MM == pytest.approx(56.4444, abs=1e-4)
+
+
+def test_the_cmu_pipelines_share_one_version_with_its_release_note():
+    for cond in CONDITIONS:
+        config = load_pipeline(PIPELINES / f"cmu_{cond}.toml")
+        assert config.version == CMU_VERSION
+        assert CMU_VERSION in config.release_notes

@@ -110,3 +110,25 @@ def test_evaluate_stage_in_the_build(tmp_path, capsys):
     rep = json.loads((vdir / "evaluation" / "report.json").read_text())
     assert rep["n_sequences"] == 2 and "tkf-rts" in rep["methods"]
     assert "ae" in rep["skipped"]
+
+
+def test_a_method_that_ran_on_some_sequences_only_is_reported_not_scored():
+    from mhad_ext.evaluation import drop_partial
+
+    rng = np.random.default_rng(3)
+    ref = rng.normal(0, 300, (40, 16, 3))
+    ok = np.ones((40, 16), bool)
+
+    def item(name, outputs):
+        return Scored(name, 30.0, ref + 10, ok, ref, ok, outputs, {k: 0.01 for k in outputs})
+
+    items = [item("S01_A01_R01", {"raw": ref + 10, "ae": ref + 5}),
+             item("S01_A01_R02", {"raw": ref + 10})]
+    with pytest.raises(ValueError, match="drop_partial"):
+        score(items, MHAD16)
+    skipped = {"ae": "cannot run on this data: too short"}
+    drop_partial(items, skipped)
+    assert skipped["ae"] == ("ran on 1 of 2 sequences, so it is not scored; on the others: "
+                             "cannot run on this data: too short")
+    assert all(set(i.outputs) == {"raw"} for i in items)
+    assert score(items, MHAD16)["raw"]["mpjpe_mm"] == pytest.approx(np.sqrt(300.0))

@@ -131,3 +131,65 @@ def test_wrappers_run_the_named_filter(model, motion):
     assert METHODS["tkf_a"] is tkf_a and set(METHODS) == {"ae", "kf_a", "tkf_a", "tkf_r"}
     with pytest.raises(ValueError, match="same frames"):
         assisted(noisy, None, model, noisy[:10])
+
+
+def test_refined_can_keep_the_measured_samples(model, motion):
+    clean, _ = motion
+    mask = np.random.default_rng(16).random(clean.shape[:2]) > 0.5
+    mask[:, 0] = True
+    gappy = np.where(mask[..., None], clean, np.nan)
+    params = {"fps": FPS, "r": 100.0, "adaptive": False}
+    kept = refined(gappy, mask, model, tkf_params=params, keep_observed=True)
+    np.testing.assert_allclose(kept, tkf(np.where(mask[..., None], clean,
+                                                  ae_only(gappy, mask, model)), **params))
+    # measured exactly, so keeping them beats handing the TKF the reconstruction everywhere
+    plain = refined(gappy, mask, model, tkf_params=params)
+    assert mpjpe_mm(kept, clean) < 0.8 * mpjpe_mm(plain, clean)
+
+
+def test_methods_run_on_the_phantom_layout_and_pass_the_phantom_through(model, motion):
+    from mhad_ext.enhance.latent import on_data_joints
+    from mhad_ext.skeletons import MHAD16P
+
+    _, noisy = motion
+    phantom = np.concatenate([noisy[:, :1] * [1, 0, 1], noisy], axis=1)    # (T, 17, 3)
+    mask = np.ones(phantom.shape[:2], bool)
+    mask[5:9, 0] = False
+    out = on_data_joints(ae_only, phantom, mask, model, MHAD16P.joint_names)
+    np.testing.assert_array_equal(out[:, 1:], ae_only(noisy, None, model))
+    np.testing.assert_array_equal(out[:, 0], np.where(mask[:, :1], phantom[:, 0], np.nan))
+    target = kf(noisy, fps=FPS)
+    ph_target = np.concatenate([phantom[:, :1], target], axis=1)
+    np.testing.assert_array_equal(
+        on_data_joints(assisted, phantom, mask, model, MHAD16P.joint_names, ph_target,
+                       iterations=3)[:, 1:], assisted(noisy, None, model, target, iterations=3))
+    np.testing.assert_array_equal(on_data_joints(ae_only, noisy, None, model, MHAD16.joint_names),
+                                  ae_only(noisy, None, model))
+    with pytest.raises(ValueError, match="phantom layout"):
+        on_data_joints(ae_only, noisy[:, :10], None, model, MHAD16.joint_names[:10])
+
+
+def test_evaluate_methods_use_the_same_filter_parameters_as_tkf(model, motion):
+    """tkf-a / tkf-r in mhad_ext.evaluation take q, r and the TKF limits from the same
+    parameters as the tkf method, so a report never compares filters set up differently."""
+    from mhad_ext.enhance.kalman import AdaptiveLimits
+    from mhad_ext.evaluation import METHODS as EVAL
+    from mhad_ext.evaluation import EvalContext, _load_optional_methods
+
+    _load_optional_methods()
+    _, noisy = motion
+    mask = np.ones(noisy.shape[:2], bool)
+    params = {"q": 1e6, "r": 900.0, "tkf_c": 2.0, "tkf_window_frames": 40}
+    ctx = EvalContext(FPS, MHAD16, models={"ae": model}, params=params)
+    limits = AdaptiveLimits(c=2.0, window_frames=40)
+    np.testing.assert_array_equal(EVAL["tkf"].run(noisy, mask, ctx),
+                                  tkf(noisy, fps=FPS, q=1e6, r=900.0, adaptive=limits, mask=mask))
+    np.testing.assert_array_equal(EVAL["tkf-a"].run(noisy, mask, ctx),
+                                  tkf_a(noisy, mask, model, fps=FPS, q=1e6, r=900.0,
+                                        adaptive=limits))
+    np.testing.assert_array_equal(EVAL["tkf-r"].run(noisy, mask, ctx),
+                                  tkf_r(noisy, mask, model, fps=FPS, q=1e6, r=900.0,
+                                        adaptive=limits))
+    default = EvalContext(FPS, MHAD16, models={"ae": model})
+    assert not np.array_equal(EVAL["tkf-a"].run(noisy, mask, default),
+                              EVAL["tkf-a"].run(noisy, mask, ctx))

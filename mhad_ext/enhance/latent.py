@@ -162,13 +162,19 @@ def assisted(x, mask, model: MotionModel, target, *, iterations: int = DEFAULT_I
 
 
 def refined(x, mask, model: MotionModel, *, tkf_params: dict,
-            hip_height_mm: float | None = None) -> np.ndarray:
+            hip_height_mm: float | None = None, keep_observed: bool = False) -> np.ndarray:
     """TKF-R: the autoencoder's reconstruction of x (gaps filled), then :func:`~.kalman.tkf` on
     it with ``tkf_params`` (``fps`` required; e.g. ``q``, ``r``, ``adaptive``, ``rts``).
+    ``keep_observed``: give the TKF the measured samples themselves and the reconstruction only
+    in the gaps (default False: the reconstruction everywhere, as the paper describes TKF-R).
     Returns (T, J, 3) float64 mm."""
     if "fps" not in tkf_params:
         raise ValueError("refined: tkf_params needs 'fps' (the frame rate in Hz).")
-    return tkf(ae_only(x, mask, model, hip_height_mm=hip_height_mm), **tkf_params)
+    y = ae_only(x, mask, model, hip_height_mm=hip_height_mm)
+    if keep_observed:
+        valid = valid_samples(x, mask)
+        y = np.where(valid[..., None], x, y)
+    return tkf(y, **tkf_params)
 
 
 def kf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
@@ -194,6 +200,23 @@ def tkf_r(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S
     """TKF-R: :func:`refined` with the Tobit KF's parameters."""
     return refined(x, mask, model, hip_height_mm=hip_height_mm,
                    tkf_params={"fps": fps, "q": q, "r": r, "adaptive": adaptive, "rts": rts})
+
+
+def on_data_joints(method, x, mask, model: MotionModel, joint_names, *targets, **params):
+    """``method(x, mask, model, *targets, **params)`` on data whose joints are either the
+    model's skeleton or its phantom layout (phantom first, e.g. CMU21P shards of the CMU
+    pipelines): the phantom is left out of the method and passed through from ``x`` (masked),
+    so every method reports the same phantom. Returns (T, J, 3) float64 mm for the data's J."""
+    names = tuple(joint_names)
+    if names == model.skeleton.joint_names:
+        return method(x, mask, model, *targets, **params)
+    if names != model.layout.joint_names:
+        raise ValueError(f"the data's {len(names)} joints are neither {model.skeleton.name}'s "
+                         f"nor its phantom layout's; this autoencoder cannot run on them.")
+    x = np.asarray(x, dtype=np.float64)
+    valid = valid_samples(x, mask)
+    inner = method(x[:, 1:], valid[:, 1:], model, *(t[:, 1:] for t in targets), **params)
+    return np.concatenate([np.where(valid[:, :1, None], x[:, :1], np.nan), inner], axis=1)
 
 
 def _mask_or_none(x, mask):

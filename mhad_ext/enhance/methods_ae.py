@@ -5,14 +5,8 @@ or Tobit KF output), ``tkf-a-bones`` (TKF-A with the paper's optional bone-lengt
 (``mhad_ext train-ae``); importing this module needs PyTorch (``mhad-ext[enhance]``)."""
 from __future__ import annotations
 
-from ..evaluation import EvalContext, Method, register_method
-from . import kalman, latent
-
-
-def _filter_kw(ctx: EvalContext) -> dict:
-    return {"fps": ctx.fps, "q": ctx.params.get("q", kalman.DEFAULT_Q_MM2_S3),
-            "r": ctx.params.get("r", kalman.DEFAULT_R_MM2)}
-
+from ..evaluation import EvalContext, Method, filter_kw, register_method
+from . import latent
 
 BONE_WEIGHT = 1.0
 """Weight of the bone-length term of ``tkf-a-bones`` [mm² per mm²]; the lengths are the
@@ -21,18 +15,27 @@ height (:func:`~.latent.assisted`). Chosen on the published front D-Mocap of S02
 trained on CMU + S02 (:mod:`~.latent`), never on S01."""
 
 
-register_method(Method("ae", lambda x, m, ctx: latent.ae_only(x, m, ctx.models["ae"]),
-                       needs=("ae",), description="Holden's convolutional autoencoder alone"))
-register_method(Method("kf-a", lambda x, m, ctx: latent.kf_a(x, m, ctx.models["ae"],
-                                                            **_filter_kw(ctx)),
-                       needs=("ae",), description="KF-assisted autoencoder (latent optimisation)"))
-register_method(Method("tkf-a", lambda x, m, ctx: latent.tkf_a(x, m, ctx.models["ae"],
-                                                              **_filter_kw(ctx)),
-                       needs=("ae",), description="TKF-assisted autoencoder (the paper's method)"))
-register_method(Method("tkf-a-bones", lambda x, m, ctx: latent.tkf_a(
-    x, m, ctx.models["ae"], bone_weight=BONE_WEIGHT, **_filter_kw(ctx)), needs=("ae",),
-    description="TKF-A with the paper's optional bone-length term (weight 1, the training "
-                "skeleton's bone lengths scaled to the subject's hip height)"))
-register_method(Method("tkf-r", lambda x, m, ctx: latent.tkf_r(x, m, ctx.models["ae"],
-                                                              **_filter_kw(ctx)),
-                       needs=("ae",), description="autoencoder, then TKF (for drop-out)"))
+def _ae_method(fn, tobit: bool | None = None, **fixed):
+    """A METHODS entry: ``fn(x, mask, model, **filter keywords, **fixed)`` on the data's joints
+    (the model's skeleton, or its phantom layout with the phantom passed through), with the
+    same filter parameters as the ``kf`` / ``tkf`` methods (``tobit`` None: no filter)."""
+    def run(x, mask, ctx: EvalContext):
+        kw = {} if tobit is None else filter_kw(ctx, tobit)
+        return latent.on_data_joints(fn, x, mask, ctx.models["ae"], ctx.skeleton.joint_names,
+                                     **kw, **fixed)
+    return run
+
+
+register_method(Method("ae", _ae_method(latent.ae_only), needs=("ae",),
+                       description="Holden's convolutional autoencoder alone"))
+register_method(Method("kf-a", _ae_method(latent.kf_a, tobit=False), needs=("ae",),
+                       description="KF-assisted autoencoder (latent optimisation)"))
+register_method(Method("tkf-a", _ae_method(latent.tkf_a, tobit=True), needs=("ae",),
+                       description="TKF-assisted autoencoder (the paper's method)"))
+register_method(Method("tkf-a-bones", _ae_method(latent.tkf_a, tobit=True,
+                                                 bone_weight=BONE_WEIGHT), needs=("ae",),
+                       description="TKF-A with the paper's optional bone-length term (weight 1, "
+                                   "the training skeleton's bone lengths scaled to the "
+                                   "subject's hip height)"))
+register_method(Method("tkf-r", _ae_method(latent.tkf_r, tobit=True), needs=("ae",),
+                       description="autoencoder, then TKF (for drop-out)"))
