@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--ae-epochs", type=int, metavar="N", help="with --cross-subject: training "
                    "epochs of each fold's autoencoder (default 100; windows of 120 frames "
                    "every 20 frames, batch 16, Adam lr 3e-4, 1 torch thread)")
+    e.add_argument("--ae-augment-yaw", action="store_true", help="with --cross-subject: train "
+                   "the fold autoencoders with random rotations about the vertical axis (not in "
+                   "the paper; see train-ae --augment-yaw)")
     e.add_argument("--out", help="report folder (default: PATH/evaluation)")
 
     k = sub.add_parser("card", help="write DATASET_CARD.md from a dataset version's manifest")
@@ -369,8 +372,10 @@ def cmd_evaluate(args) -> int:
     from .errors import ConfigError
     from .evaluation import DEFAULT_METHODS, evaluate_dataset
 
-    if (args.ae_train or args.ae_epochs is not None) and not args.cross_subject:
-        raise ConfigError("--ae-train and --ae-epochs set the per-subject autoencoder training "
+    if (args.ae_train or args.ae_epochs is not None or args.ae_augment_yaw) \
+            and not args.cross_subject:
+        raise ConfigError("--ae-train, --ae-epochs and --ae-augment-yaw set the per-subject "
+                          "autoencoder training "
                           "of --cross-subject", fix="add --cross-subject, or train a model with "
                           "`mhad_ext train-ae` and pass it with --model")
     if args.ae_epochs is not None and args.ae_epochs < 1:
@@ -390,6 +395,8 @@ def cmd_evaluate(args) -> int:
     ae_training = {"extra_train": tuple(args.ae_train or ()), "progress": True}
     if args.ae_epochs is not None:
         ae_training["epochs"] = args.ae_epochs
+    if args.ae_augment_yaw:
+        ae_training["augment_yaw"] = True
     r = evaluate_dataset(args.path, stage=args.stage, methods=methods, models=models,
                          out_dir=args.out, cross_subject=args.cross_subject,
                          ae_training=ae_training)

@@ -540,14 +540,14 @@ def _json_normal(v):
 
 
 def _ae_settings(*, epochs, window_frames, step_frames, lr, batch_size, alpha_l1, dropout,
-                 seed) -> dict:
+                 seed, augment_yaw=False) -> dict:
     """What a cached fold model must have been trained with (beside its data fingerprints)."""
     from .enhance.autoencoder import N_HIDDEN, WIDTH_FRAMES
 
     return {"epochs": int(epochs), "batch_size": int(batch_size), "lr": float(lr),
             "betas": [0.9, 0.999], "alpha_l1": float(alpha_l1), "dropout": float(dropout),
             "seed": int(seed), "n_hidden": N_HIDDEN, "width": WIDTH_FRAMES,
-            "window_frames": int(window_frames)}
+            "window_frames": int(window_frames), "augment_yaw": bool(augment_yaw)}
 
 
 def _cache_mismatch(model, *, settings: dict, step_frames: int, held_out: int,
@@ -569,8 +569,8 @@ def _cache_mismatch(model, *, settings: dict, step_frames: int, held_out: int,
 def cross_subject_ae(ds, *, extra_train=(), epochs: int = 100, window_frames: int = 120,
                      step_frames: int = 20, lr: float = 3e-4, batch_size: int = 16,
                      alpha_l1: float = 0.01, dropout: float = 0.2, seed: int = 0,
-                     model_dir=None, train_threads: int | None = 1, progress: bool = False,
-                     log=print) -> dict:
+                     augment_yaw: bool = False, model_dir=None, train_threads: int | None = 1,
+                     progress: bool = False, log=print) -> dict:
     """Per subject of ``ds``, an MHAD16 autoencoder that never saw that subject.
 
     Each fold's model is trained (:func:`~.enhance.autoencoder.train_autoencoder`) on windows
@@ -580,7 +580,8 @@ def cross_subject_ae(ds, *, extra_train=(), epochs: int = 100, window_frames: in
     reference (``clean`` of a CMU simulation built with ``cmu.skeleton=MHAD16P``,
     ``cmu.floor=min_foot``). Windows of ``window_frames`` every ``step_frames`` frames; Adam
     with ``lr`` for ``epochs`` passes in batches of ``batch_size``, L1 sparsity ``alpha_l1``,
-    input dropout ``dropout``, ``seed``. The defaults are bench/eval_latent_published.py's:
+    input dropout ``dropout``, ``seed``, and ``augment_yaw`` (random rotations about the
+    vertical axis, see :func:`~.enhance.autoencoder.train_autoencoder`). The defaults are bench/eval_latent_published.py's:
     120-frame windows because the published sequences are short (median 188 frames at 30 Hz),
     lr 3e-4 because at the paper's 1e-3 the loss on a few hundred windows jumps up every few
     dozen epochs. Training runs on ``train_threads`` torch threads (1: the run is reproducible
@@ -613,7 +614,7 @@ def cross_subject_ae(ds, *, extra_train=(), epochs: int = 100, window_frames: in
         extra_used += used
     settings = _ae_settings(epochs=epochs, window_frames=window_frames, step_frames=step_frames,
                             lr=lr, batch_size=batch_size, alpha_l1=alpha_l1, dropout=dropout,
-                            seed=seed)
+                            seed=seed, augment_yaw=augment_yaw)
     models = {}
     for test in by_subject:
         others = [i for s, ids in by_subject.items() if s != test for i in ids]
@@ -655,7 +656,7 @@ def cross_subject_ae(ds, *, extra_train=(), epochs: int = 100, window_frames: in
                 model = train_autoencoder(
                     windows, AE_SKELETON, epochs=epochs, batch_size=batch_size, lr=lr,
                     alpha_l1=alpha_l1, dropout=dropout, seed=seed, fingerprints=used,
-                    progress=progress)
+                    progress=progress, augment_yaw=augment_yaw)
                 model.training.update(held_out_subject=int(test), step_frames=int(step_frames),
                                       torch_threads=torch.get_num_threads(),
                                       seconds=time.perf_counter() - t0)
@@ -705,7 +706,9 @@ def ae_training_notes(models: dict, model_dir=None) -> list[str]:
             f"{t.get('step_frames')} frames; {h.get('epochs')} epochs, "
             f"batch {h.get('batch_size')}, "
             f"Adam lr {h.get('lr'):g}, α {h.get('alpha_l1'):g}, dropout {h.get('dropout'):g}, "
-            f"seed {h.get('seed')}" + ("" if loss is None else f"; final loss {loss:.4g}")
+            f"seed {h.get('seed')}"
+            + ("; random yaw rotations (not in the paper)" if h.get("augment_yaw") else "")
+            + ("" if loss is None else f"; final loss {loss:.4g}")
             + "; trained on:")
         lines += parts
     return lines

@@ -403,3 +403,35 @@ def test_train_ae_cli_hook(tmp_path):
     assert (tmp_path / "m.pt.ckpt").is_file()
     with pytest.raises(SystemExit):
         parser.parse_args(["--train", "x", "--skeleton", "body25", "--out", "m.pt"])
+
+
+def _yaw(positions_mm, angle_rad):
+    """Positions rotated about the vertical (y) axis through x = z = 0."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    x, y, z = positions_mm[..., 0], positions_mm[..., 1], positions_mm[..., 2]
+    return np.stack([c * x + s * z, y, -s * x + c * z], axis=-1)
+
+
+def test_yaw_augmentation_teaches_facings_the_data_never_had(tiny_model):
+    from mhad_ext.enhance.autoencoder import _rotate_yaw
+
+    # the batch rotation is a rotation of every joint's (x, z) about the vertical axis
+    p = np.random.default_rng(1).normal(size=(2, 5, 3, 8)).astype(np.float32)
+    angles = np.array([0.3, -2.0])
+    got = _rotate_yaw(torch.from_numpy(p.reshape(2, 15, 8)), angles).numpy().reshape(2, 5, 3, 8)
+    for b in range(2):
+        want = _yaw(p[b].transpose(0, 2, 1), angles[b]).transpose(0, 2, 1)
+        np.testing.assert_allclose(got[b], want, atol=1e-5)
+
+    yaw_model = train_autoencoder(training_windows(), "mhad16", **TINY, augment_yaw=True)
+    assert yaw_model.hyperparameters["augment_yaw"] is True
+    assert not tiny_model.hyperparameters["augment_yaw"]
+    assert np.all(yaw_model.mean.reshape(-1, 3)[:, [0, 2]] == 0)
+    motion = synthetic_motion(96, np.random.default_rng(21), walk_mm_s=0.0)
+    turned = _yaw(motion, np.pi / 2)           # facing sideways: no training window did
+    err = {name: (mpjpe_mm(reconstruct(m, motion), motion),
+                  mpjpe_mm(reconstruct(m, turned), turned))
+           for name, m in (("plain", tiny_model), ("yaw", yaw_model))}
+    assert err["plain"][1] > 1.5 * err["plain"][0], err     # measured: 49 → 190 mm
+    assert err["yaw"][1] < 1.25 * err["yaw"][0], err       # measured: 78 → 72 mm
+    assert err["yaw"][1] < 0.8 * err["plain"][1], err

@@ -21,6 +21,7 @@ from mhad_ext.errors import ConfigError  # noqa: E402
 from mhad_ext.evaluation import (  # noqa: E402
     METHODS,
     EvalContext,
+    ae_training_notes,
     cross_subject_ae,
     evaluate_dataset,
     run_methods,
@@ -129,6 +130,11 @@ def test_model_cache_reuses_only_the_same_training(dataset, tmp_path):
     longer = cross_subject_ae(dataset, model_dir=tmp_path, log=logs.append,
                               **{**FAST, "epochs": 3})
     assert sum("retraining" in m and "epochs" in m for m in logs) == 2
+    logs.clear()
+    turned = cross_subject_ae(dataset, log=logs.append, **{**FAST, "augment_yaw": True})
+    assert all(turned[s].hyperparameters["augment_yaw"] for s in (1, 2))
+    assert not any(first[s].hyperparameters["augment_yaw"] for s in (1, 2))
+    assert "random yaw rotations" in "\n".join(ae_training_notes(turned))
     for s in (1, 2):
         assert len(longer[s].training["history"]) == 3
         assert MotionModel.load(files[s]).hyperparameters["epochs"] == 3
@@ -194,6 +200,8 @@ def test_cli_cross_subject_and_its_misuse(dataset, tmp_path, capsys):
     assert "ae" in json.loads((tmp_path / "rep" / "report.json").read_text())["methods"]
     capsys.readouterr()
     assert main(["evaluate", str(dataset), "--ae-epochs", "1"]) == 2
+    assert "--cross-subject" in capsys.readouterr().err
+    assert main(["evaluate", str(dataset), "--ae-augment-yaw"]) == 2
     assert "--cross-subject" in capsys.readouterr().err
 
 

@@ -522,7 +522,7 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
                       dropout: float = 0.2, seed: int, checkpoint: str | Path | None = None,
                       resume: bool = False, progress: bool = True,
                       fingerprints: list[dict] | None = None, n_hidden: int = N_HIDDEN,
-                      width: int = WIDTH_FRAMES) -> MotionModel:
+                      width: int = WIDTH_FRAMES, augment_yaw: bool = False) -> MotionModel:
     """Train the autoencoder on clean mocap windows (N, W, J, 3) [mm] of ``skeleton``
     ("mhad16" or "cmu21"; W even, 240 in the paper; NaN = missing, left out of the loss).
 
@@ -551,6 +551,8 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
     mean = np.where(valid_c, flat, 0.0).sum(axis=(0, 1)) / valid_c.sum(axis=(0, 1))
     if not np.isfinite(mean).all():
         raise ValueError("a joint has no valid sample in any training window.")
+    if augment_yaw:
+        mean.reshape(-1, 3)[:, [0, 2]] = 0.0          # E[R_y(θ)·p] for uniform θ
     std = float(np.sqrt(np.mean((flat - mean)[valid_c] ** 2)))
     normalised = np.nan_to_num((flat - mean) / std, nan=0.0)   # never-valid joints: the mean
     x = torch.from_numpy(np.ascontiguousarray(normalised.transpose(0, 2, 1), dtype=np.float32))
@@ -559,6 +561,7 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
              "betas": [float(b) for b in betas], "alpha_l1": float(alpha_l1),
              "dropout": float(dropout), "seed": int(seed), "n_hidden": int(n_hidden),
              "width": int(width), "window_frames": int(w_frames), "optimizer": "Adam",
+             "augment_yaw": bool(augment_yaw),
              "loss": "mean squared error (normalised) + alpha_l1 * mean |h|"}
     data_sha = hashlib.sha256(x.numpy().tobytes() + m.numpy().tobytes()).hexdigest()
     run_key = hashlib.sha256(json.dumps({**hyper, "epochs": None, "skeleton": name,
@@ -591,7 +594,9 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
         for b in range(0, n, batch_size):
             idx = order[b:b + batch_size]
             opt.zero_grad()
-            total, recon, sparsity = _loss(net, x[idx], m[idx], alpha_l1, rng)
+            batch = _rotate_yaw(x[idx], rng.uniform(0, 2 * np.pi, len(idx))) if augment_yaw \
+                else x[idx]
+            total, recon, sparsity = _loss(net, batch, m[idx], alpha_l1, rng)
             total.backward()
             opt.step()
             sums += np.array([total.item(), recon.item(), sparsity.item()]) * len(idx)
@@ -608,6 +613,19 @@ def train_autoencoder(windows, skeleton, *, epochs: int, batch_size: int, lr: fl
         training={"windows": int(n), "window_frames": int(w_frames), "data_sha256": data_sha,
                   "fingerprints": list(fingerprints or []), "history": history},
         versions={"torch": torch.__version__, "mhad_ext": MHAD_EXT_VERSION, "numpy": np.__version__})
+
+
+def _rotate_yaw(x: torch.Tensor, angles_rad: np.ndarray) -> torch.Tensor:
+    """(B, C, W) windows (C = 3 per joint: x, y, z, Y up) each rotated about the vertical axis
+    by its angle; in normalised units, which is a rotation of the root-centred frame when the
+    horizontal means are 0."""
+    b, c, w = x.shape
+    p = x.reshape(b, c // 3, 3, w)
+    cos = torch.from_numpy(np.cos(angles_rad).astype(np.float32))[:, None, None]
+    sin = torch.from_numpy(np.sin(angles_rad).astype(np.float32))[:, None, None]
+    px, pz = p[:, :, 0], p[:, :, 2]
+    return torch.stack([cos * px + sin * pz, p[:, :, 1], -sin * px + cos * pz],
+                       dim=2).reshape(b, c, w)
 
 
 def _write_checkpoint(path: Path, net, opt, epoch: int, history: list, run_key: str) -> None:
@@ -757,6 +775,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weight of the L1 sparsity of the hidden units (default 0.01)")
     parser.add_argument("--dropout", type=float, default=0.2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--augment-yaw", action="store_true",
+                        help="rotate each window by a random angle about the vertical axis at "
+                             "every epoch (not in the paper; for data that faces anywhere, "
+                             "e.g. CMU)")
     parser.add_argument("--checkpoint", help="per-epoch checkpoint (default: OUT.ckpt)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the checkpoint of the same data and settings")
@@ -774,6 +796,7 @@ def run(args: argparse.Namespace) -> int:
         model = train_autoencoder(
             windows, args.skeleton, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
             alpha_l1=args.alpha_l1, dropout=args.dropout, seed=args.seed,
+            augment_yaw=args.augment_yaw,
             checkpoint=args.checkpoint or f"{args.out}.ckpt", resume=args.resume,
             progress=not args.no_progress, fingerprints=used)
     except ValueError as e:
