@@ -121,8 +121,9 @@ def test_architecture_shapes_and_tied_weights():
     with torch.no_grad():
         h = net.encode(x)
         y = net.decode(h)
-        # the literal definitions of FORMATS.md §5
-        h_ref = F.relu(F.max_pool1d(F.conv1d(x, net.encoder.weight, net.encoder.bias,
+        # the literal definitions of FORMATS.md §5 (at inference the input is scaled by the
+        # keep probability 1 − 0.2, dropout's weight-scaling rule)
+        h_ref = F.relu(F.max_pool1d(F.conv1d(0.8 * x, net.encoder.weight, net.encoder.bias,
                                              padding=12), 2))
         u = h.repeat_interleave(2, dim=2) - net.encoder.bias[None, :, None]
         y_ref = F.conv_transpose1d(u, net.encoder.weight, padding=12)
@@ -137,7 +138,7 @@ def test_architecture_shapes_and_tied_weights():
         assert torch.equal(net.decode(net.encode(x)), net.decode(net.encode(x)))   # deterministic
 
 
-def test_dropout_only_in_training_and_without_rescaling():
+def test_dropout_masks_in_training_without_rescaling_and_scales_at_inference():
     net = ConvAutoencoder(6, n_hidden=8, width=5, dropout=0.25)
     x = torch.ones(1, 6, 4000)
     net.train()
@@ -145,7 +146,9 @@ def test_dropout_only_in_training_and_without_rescaling():
     h_train = net.encode(x, np.random.default_rng(3))
     with torch.no_grad():
         net.eval()
-        torch.testing.assert_close(h_train, net.encode(x * torch.from_numpy(keep).float()))
+        torch.testing.assert_close(h_train, net.encode(x * torch.from_numpy(keep).float()
+                                                       / 0.75))
+        torch.testing.assert_close(net.encode(x), F.relu(F.max_pool1d(net.encoder(0.75 * x), 2)))
         assert torch.equal(net.encode(x), net.encode(x))
         assert not torch.equal(net.encode(x), h_train)
     assert 0.24 < 1 - keep.mean() < 0.26
@@ -435,3 +438,35 @@ def test_yaw_augmentation_teaches_facings_the_data_never_had(tiny_model):
     assert err["plain"][1] > 1.5 * err["plain"][0], err     # measured: 49 → 190 mm
     assert err["yaw"][1] < 1.25 * err["yaw"][0], err       # measured: 78 → 72 mm
     assert err["yaw"][1] < 0.8 * err["plain"][1], err
+
+
+def test_inference_scales_the_input_by_the_keep_probability(tiny_model):
+    """The weight-scaling rule of dropout: outside training the encoder sees (1 − p)·x, the
+    expectation of what training showed it, and so reconstructs its training windows better than
+    it did under dropout; without the rule it does worse (the input is 1/(1 − p) too strong)."""
+
+    net = tiny_model.network
+    assert net.dropout == 0.2 and not net.training
+    x = torch.from_numpy(np.random.default_rng(4).normal(size=(1, net.n_channels, 48))
+                         .astype(np.float32))
+    with torch.no_grad():
+        np.testing.assert_allclose(net.encode(x), F.relu(F.max_pool1d(net.encoder(0.8 * x), 2)),
+                                   atol=1e-6)
+        # over many training-mode masks the pre-activation averages to the scaled one
+        net.train()
+        rng = np.random.default_rng(5)
+        mean = torch.stack([net.encoder(x * torch.from_numpy(
+            (rng.random(tuple(x.shape)) >= 0.2).astype(np.float32))) for _ in range(400)]).mean(0)
+        net.eval()
+        assert (mean - net.encoder(0.8 * x)).abs().max() < 0.1 * net.encoder(0.8 * x).abs().max()
+    trained = tiny_model.training["history"][-1]["reconstruction"]
+    errors = {}
+    for rule in (True, False):
+        se = []
+        for window in training_windows():
+            xin, _ = to_network(tiny_model, window)
+            with torch.no_grad():
+                h = net.encode(xin) if rule else F.relu(F.max_pool1d(net.encoder(xin), 2))
+                se.append(((net.decode(h) - xin) ** 2).mean().item())
+        errors[rule] = float(np.mean(se))
+    assert errors[True] < trained < errors[False], (errors, trained)   # measured: 0.038 < 0.047 < 0.067
