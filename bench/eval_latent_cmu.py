@@ -103,38 +103,30 @@ def choose_filter(seqs, sigma_mm: float) -> dict:
     return {**best[1], "train_rmse_mm": best[0]}
 
 
+def register_variant() -> None:
+    """``tkf-rts-a``, a variant that is not the paper's: TKF-A toward the TKF + RTS output."""
+    from mhad_ext.enhance import latent
+    from mhad_ext.enhance.methods_ae import ae_method
+    from mhad_ext.evaluation import Method, register_method
+
+    register_method(Method("tkf-rts-a", ae_method(
+        lambda x, mask, model, **kw: latent.tkf_a(x, mask, model, rts=True, **kw), tobit=True),
+        needs=("ae",), description=VARIANTS["tkf-rts-a"]))
+
+
 def run_methods(seq, model, p: dict) -> tuple[dict, dict]:
-    """Every method's output (T, J, 3) mm on one sequence and its seconds."""
-    from mhad_ext.enhance.kalman import AdaptiveLimits, kf, tkf
-    from mhad_ext.enhance.latent import ae_only, assisted, on_data_joints, refined
+    """Every method's output (T, J, 3) mm on one sequence and its seconds, through
+    :data:`mhad_ext.evaluation.METHODS` with the fold's filter parameters (so this measures what
+    ``mhad_ext evaluate`` runs; an assisted method's time includes its filter)."""
+    from mhad_ext.evaluation import EvalContext
+    from mhad_ext.evaluation import run_methods as run_eval
+    from mhad_ext.skeletons import Skeleton
 
-    x, mask = seq.positions.astype(np.float64), seq.mask
-    names = seq.joint_names
-
-    def ae(fn, *targets, **kw):
-        return on_data_joints(fn, x, mask, model, names, *targets, **kw)
-
-    f = {"fps": seq.fps, "q": p["q"], "r": p["r"]}
-    lim = AdaptiveLimits(c=p["c"])
-    steps = {
-        "raw": lambda: np.where(mask[..., None], x, np.nan),
-        "ae": lambda: ae(ae_only),
-        "kf": lambda: kf(x, mask=mask, **f),
-        "tkf": lambda: tkf(x, mask=mask, adaptive=lim, **f),
-        "kf-a": lambda: ae(assisted, out["kf"]),
-        "tkf-a": lambda: ae(assisted, out["tkf"]),
-        "tkf-r": lambda: ae(refined, tkf_params={**f, "adaptive": lim}),
-        "tkf-r-keep": lambda: ae(refined, tkf_params={**f, "adaptive": lim}, keep_observed=True),
-        "tkf-rts": lambda: tkf(x, mask=mask, adaptive=lim, rts=True, **f),
-        "tkf-rts-a": lambda: ae(assisted, out["tkf-rts"]),
-    }
-    out, seconds = {}, {}
-    for name in METHOD_ORDER:
-        t0 = time.perf_counter()
-        out[name] = steps[name]()
-        seconds[name] = time.perf_counter() - t0
-    for name, base in (("kf-a", "kf"), ("tkf-a", "tkf"), ("tkf-rts-a", "tkf-rts")):
-        seconds[name] += seconds[base]          # an assisted method includes its filter
+    ctx = EvalContext(seq.fps, Skeleton("cmu21p", seq.joint_names, seq.parents),
+                      models={"ae": model}, params={"q": p["q"], "r": p["r"], "tkf_c": p["c"]})
+    out, seconds, skipped = run_eval(seq.positions, seq.mask, ctx, METHOD_ORDER)
+    if skipped:
+        raise RuntimeError(f"{seq.id}: methods skipped: {skipped}")
     return out, seconds
 
 
@@ -163,6 +155,7 @@ def main(argv=None) -> int:
     from mhad_ext.evaluation import Scored, condition_of, score, write_report
     from mhad_ext.skeletons import Skeleton
 
+    register_variant()
     report = {"folds": [sorted(f) for f in FOLDS], "augment_yaw": args.augment_yaw, "grid": {"q_mm2_s3": Q_GRID_MM2_S3,
               "c": C_GRID, "r_dropout_mm2": R_GRID_DROPOUT_MM2}, "variants": VARIANTS,
               "machine": {"python": platform.python_version(), "torch": torch.__version__},

@@ -108,7 +108,7 @@ def _load_optional_methods() -> None:
 
 
 DEFAULT_METHODS = ("raw", "kf", "kf-rts", "tkf", "tkf-rts", "ae", "kf-a", "tkf-a", "tkf-a-bones",
-                   "tkf-r", "brace-nomodel", "brace")
+                   "tkf-r", "tkf-r-keep", "brace-nomodel", "brace")
 
 
 def camera_centre_of(seq) -> np.ndarray | None:
@@ -148,7 +148,7 @@ def filter_params_for(attrs: dict, params: dict | None = None) -> dict:
 #: the models each model-based method needs, known even when its module cannot be imported (so a
 #: report says the same thing with or without the optional PyTorch installed)
 MODEL_NEEDS = {"ae": ("ae",), "kf-a": ("ae",), "tkf-a": ("ae",), "tkf-a-bones": ("ae",),
-               "tkf-r": ("ae",), "brace": ("brace",)}
+               "tkf-r": ("ae",), "tkf-r-keep": ("ae",), "brace": ("brace",)}
 
 
 def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:

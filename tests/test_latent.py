@@ -190,6 +190,11 @@ def test_evaluate_methods_use_the_same_filter_parameters_as_tkf(model, motion):
     np.testing.assert_array_equal(EVAL["tkf-r"].run(noisy, mask, ctx),
                                   tkf_r(noisy, mask, model, fps=FPS, q=1e6, r=900.0,
                                         adaptive=limits))
+    gappy = mask.copy()
+    gappy[::3, 5] = False
+    np.testing.assert_array_equal(EVAL["tkf-r-keep"].run(noisy, gappy, ctx),
+                                  tkf_r(noisy, gappy, model, fps=FPS, q=1e6, r=900.0,
+                                        adaptive=limits, keep_observed=True))
     default = EvalContext(FPS, MHAD16, models={"ae": model})
     assert not np.array_equal(EVAL["tkf-a"].run(noisy, mask, default),
                               EVAL["tkf-a"].run(noisy, mask, ctx))

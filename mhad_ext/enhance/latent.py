@@ -196,9 +196,9 @@ def tkf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S
 
 def tkf_r(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
           r: float = DEFAULT_R_MM2, adaptive: AdaptiveLimits | bool = True, rts: bool = False,
-          hip_height_mm: float | None = None) -> np.ndarray:
+          hip_height_mm: float | None = None, keep_observed: bool = False) -> np.ndarray:
     """TKF-R: :func:`refined` with the Tobit KF's parameters."""
-    return refined(x, mask, model, hip_height_mm=hip_height_mm,
+    return refined(x, mask, model, hip_height_mm=hip_height_mm, keep_observed=keep_observed,
                    tkf_params={"fps": fps, "q": q, "r": r, "adaptive": adaptive, "rts": rts})
 
 

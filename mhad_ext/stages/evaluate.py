@@ -17,7 +17,7 @@ from ..evaluation import EvalContext, Scored, camera_centre_of, filter_params_fo
 from ..pipeline.stage import StageContext, StageSpec, register_stage
 from ..skeletons import Skeleton
 
-DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-a-bones,tkf-r,brace-nomodel,brace",
+DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-a-bones,tkf-r,tkf-r-keep,brace-nomodel,brace",
             "model": "", "brace_model": ""}
 PREFIX = "enh_"
 
