@@ -53,7 +53,7 @@ SHARED = REPO.parent / "shared" / "data"
 RESULTS = REPO / "bench" / "results" / "latent_published.json"
 PAPER_CM = {"raw": 8.4, "ae": 6.7, "tkf": 5.6, "kf_a": 5.3, "tkf_a": 4.1}
 PAPER_BONE_CM = {"raw": 2.7, "ae": 2.5, "tkf": 1.9, "kf_a": 2.4, "tkf_a": 1.4}
-METHODS = ("raw", "ae", "tkf", "kf-a", "tkf-a", "tkf-a-bones", "tkf-r")
+METHODS = ("raw", "ae", "tkf", "kf-a", "tkf-a", "tkf-a-bones", "tkf-r", "tkf-r-keep")
 
 
 def build_data(tmp: Path) -> tuple[Path, Path]:

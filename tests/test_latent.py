@@ -147,7 +147,7 @@ def test_refined_can_keep_the_measured_samples(model, motion):
     assert mpjpe_mm(kept, clean) < 0.8 * mpjpe_mm(plain, clean)
 
 
-def test_methods_run_on_the_phantom_layout_and_pass_the_phantom_through(model, motion):
+def test_methods_run_on_the_phantom_layout_with_the_phantom_under_their_root(model, motion):
     from mhad_ext.enhance.latent import on_data_joints
     from mhad_ext.skeletons import MHAD16P
 
@@ -157,7 +157,11 @@ def test_methods_run_on_the_phantom_layout_and_pass_the_phantom_through(model, m
     mask[5:9, 0] = False
     out = on_data_joints(ae_only, phantom, mask, model, MHAD16P.joint_names)
     np.testing.assert_array_equal(out[:, 1:], ae_only(noisy, None, model))
-    np.testing.assert_array_equal(out[:, 0], np.where(mask[:, :1], phantom[:, 0], np.nan))
+    np.testing.assert_array_equal(out[:, 0, [0, 2]], out[:, 1, [0, 2]])    # under the root
+    assert np.all(out[:, 0, 1] == 0.0)                                     # on the input's floor
+    raised = phantom + [0.0, 25.0, 0.0]
+    assert np.all(on_data_joints(ae_only, raised, mask, model, MHAD16P.joint_names)[:, 0, 1]
+                  == 25.0)
     target = kf(noisy, fps=FPS)
     ph_target = np.concatenate([phantom[:, :1], target], axis=1)
     np.testing.assert_array_equal(

@@ -205,8 +205,9 @@ def tkf_r(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S
 def on_data_joints(method, x, mask, model: MotionModel, joint_names, *targets, **params):
     """``method(x, mask, model, *targets, **params)`` on data whose joints are either the
     model's skeleton or its phantom layout (phantom first, e.g. CMU21P shards of the CMU
-    pipelines): the phantom is left out of the method and passed through from ``x`` (masked),
-    so every method reports the same phantom. Returns (T, J, 3) float64 mm for the data's J."""
+    pipelines). The phantom is left out of the method, and the output's phantom is what the
+    phantom is by definition: the output's root projected to the floor, at the height of the
+    input's phantom (its median y). Returns (T, J, 3) float64 mm for the data's J."""
     names = tuple(joint_names)
     if names == model.skeleton.joint_names:
         return method(x, mask, model, *targets, **params)
@@ -216,7 +217,10 @@ def on_data_joints(method, x, mask, model: MotionModel, joint_names, *targets, *
     x = np.asarray(x, dtype=np.float64)
     valid = valid_samples(x, mask)
     inner = method(x[:, 1:], valid[:, 1:], model, *(t[:, 1:] for t in targets), **params)
-    return np.concatenate([np.where(valid[:, :1, None], x[:, :1], np.nan), inner], axis=1)
+    floor_y = x[:, 0, 1][valid[:, 0]]
+    phantom = inner[:, :1].copy()
+    phantom[..., 1] = np.median(floor_y) if floor_y.size else 0.0
+    return np.concatenate([phantom, inner], axis=1)
 
 
 def _mask_or_none(x, mask):
