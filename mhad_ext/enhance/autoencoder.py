@@ -20,9 +20,14 @@ uncorrupted input (a denoising autoencoder). Outside training the encoder's inpu
 by 1 − p (the weight-scaling inference rule of dropout, Srivastava et al. 2014), so that its
 pre-activations have the scale that training gave them: E[W·(m ∘ x)] = (1 − p)·W·x for a keep
 mask m. Without that rescale the encoder sees inputs 1/(1 − p) = 1.25 times stronger than in
-training; on CMU motions the model's clean reconstruction error was 32.8 mm RMSE on its own
-training sequences, and 19.6 mm with it (models trained before, without the rule, are
-unchanged: the rule only changes inference).
+training. Measured (the rule only changes inference, so the same trained models):
+
+- on the CMU sequences a model was trained on, clean reconstruction 32.8 → 19.6 mm RMSE;
+- on held-out CMU motions (bench/eval_latent_cmu.py, 120 Hz, fold 0, yaw-augmented model):
+  clean reconstruction 32.4 → 37.6 mm, but AWGN σ = 100 mm input 95.5 → 81.6 mm, and TKF-A
+  37.6 → 37.7 mm;
+- cross-subject on the published D-Mocap (bench/eval_latent_published.py, held-out S01): AE
+  only 103.4 → 76.1 mm MPJPE (raw 95.7), TKF-A 71.3 → 67.9 mm.
 
 **Model frame** (what the network sees; :func:`to_network` / :func:`from_network`):
 

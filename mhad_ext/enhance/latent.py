@@ -49,6 +49,11 @@ and 10 / 30 / 50 / 100 steps: 81.6 / 78.3 / 78.2 / 78.7 mm (more steps approach 
 output and its errors). Without the projection h ≥ 0: 80.2 mm instead of 78.2 (lr 0.02). The
 bone term helps most: ``bone_weight = 1`` with the default lengths gave 72.6 mm and cut the
 bone length error from 32.9 to 13.1 mm (weights 0.3 / 1 / 3 at lr 0.02: 73.2 / 72.1 / 71.7 mm).
+Those figures were measured before the autoencoder's inference rule (dropout's weight scaling,
+:mod:`~.autoencoder`) was added and were not re-tuned after it. Cross-subject with it
+(bench/eval_latent_published.py, each subject's model trained on CMU + the other subject),
+MPJPE for raw / AE / TKF / TKF-A / TKF-A with the bone term: S01 95.7 / 76.1 / 69.8 / 67.9 /
+64.9 mm, S02 96.8 / 80.4 / 79.6 / 75.2 / 70.3 mm.
 """
 from __future__ import annotations
 
