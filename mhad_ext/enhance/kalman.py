@@ -267,10 +267,13 @@ def tkf(z, *, fps: float, q: float = DEFAULT_Q_MM2_S3, r: float = DEFAULT_R_MM2,
         if k:
             p, v, ppp, ppv, pvv = _predict(p, v, ppp, ppv, pvv, c)
         if adaptive is not None and adaptive.contain_prediction:
-            gate = np.maximum(floor_mm, 3.0 * np.sqrt(ppp + c.r))   # 3σ of the innovation
-            outside = (p < limits_k[0]) | (p > limits_k[1])
-            limits_k = np.where(outside, np.stack([np.minimum(limits_k[0], p - gate),
-                                                   np.maximum(limits_k[1], p + gate)]), limits_k)
+            d = p - limits_k
+            outside = d[0] * d[1] > 0.0        # z below T_L or above T_U (cheap test first)
+            if outside.any():
+                gate = np.maximum(floor_mm, 3.0 * np.sqrt(ppp + c.r))   # 3σ of the innovation
+                limits_k = np.where(outside, np.stack([np.minimum(limits_k[0], p - gate),
+                                                       np.maximum(limits_k[1], p + gate)]),
+                                    limits_k)
         y = m.y[k]
         if clip and adaptive is not None:
             y = np.minimum(np.maximum(y, limits_k[0]), limits_k[1])
