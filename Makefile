@@ -14,6 +14,7 @@ RAW_ARG := $(if $(MHAD_ROOT),--raw-root $(MHAD_ROOT),)
 .PHONY: install system-deps mhad-extended cmu-simulated card test bench lint clean distclean
 
 install: system-deps $(VENV)/.installed
+	$(if $(TORCH_SPEC),$(PY) -m pip install -q "$(TORCH_SPEC)",)
 
 # Open3D (the synthetic renderer) needs libusb-1.0 at import time.
 system-deps:
@@ -34,12 +35,13 @@ POSE_DEPS := "protobuf>=4.25.3,<5" absl-py attrs flatbuffers "scikit-image>=0.21
 # PyTorch (the autoencoder methods, `pip install "mhad-ext[enhance]"`) is installed only when
 # TORCH_SPEC names it, e.g. `make install TORCH_SPEC=torch==2.13.0` (CI does), because a plain
 # `torch` from PyPI is a multi-GB CUDA build; without it those methods are listed as skipped.
+# It is a step of `install` itself (not of the one-off venv set-up), so it also adds PyTorch to
+# an existing .venv.
 TORCH_SPEC ?=
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(if $(TORCH_SPEC),$(PY) -m pip install -q "$(TORCH_SPEC)",)
 	$(PY) -m pip install -q -e ".[test,bench,lint]"
 	$(PY) -m pip install -q --no-deps mediapipe==0.10.14
 	$(PY) -m pip install -q $(POSE_DEPS)
