@@ -296,3 +296,43 @@ def test_the_cmu_pipelines_share_one_version_with_its_release_note():
         config = load_pipeline(PIPELINES / f"cmu_{cond}.toml")
         assert config.version == CMU_VERSION
         assert CMU_VERSION in config.release_notes
+
+
+def test_cmu_pipeline_runs_the_autoencoder_methods_with_a_cmu21_model(tmp_path):
+    """The user path: train a CMU21 model on a CMU build's clean mocap (`train-ae`), then give it
+    to the CMU pipeline's evaluate stage; the phantom-layout shards (CMU21P) run every method."""
+    pytest.importorskip("torch", reason='PyTorch is the optional extra mhad-ext[enhance]')
+    from mhad_ext.cli import main
+
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    write_tiny_cmu(raw / "s77", "77_01", n_frames=480, seed=0)
+    write_tiny_cmu(raw / "s78", "78_01", n_frames=480, seed=1)
+    pipeline = PIPELINES / "cmu_dropout50.toml"
+    run(pipeline, raw, out)
+    version_dir = out / "cmu_simulated_dropout50" / CMU_VERSION
+    model = tmp_path / "cmu21.pt"
+    assert main(["train-ae", "--train", str(version_dir / "simulate"), "--skeleton", "cmu21",
+                 "--out", str(model), "--epochs", "2", "--window", "60", "--step", "30",
+                 "--threads", "1", "--no-progress"]) == 0
+    _, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={model}"])
+    assert summ["evaluate_simulated"].done == 2 and summ["evaluate_simulated"].failed == 0
+    seq = open_dataset(version_dir, stage="evaluate_simulated")["cmu_77_01"]
+    assert not seq.attrs["metrics"]["skipped"].keys() & {"ae", "tkf-a", "tkf-r", "tkf-r-keep"}
+    for name in ("ae", "tkf-a", "tkf-r", "tkf-r-keep"):
+        enhanced = seq.arrays[f"enh_{name}"]
+        assert np.isfinite(enhanced).all()                          # drop-out gaps filled
+        np.testing.assert_array_equal(enhanced[:, 0, [0, 2]], enhanced[:, 1, [0, 2]])  # phantom
+        np.testing.assert_array_equal(enhanced[:, 0, 1], 0.0)      # under the root, on the floor
+    kept = seq.arrays["enh_tkf-r-keep"]
+    assert not np.array_equal(kept, seq.arrays["enh_tkf-r"])
+    # the model is in the fingerprint by content: the same file elsewhere is up to date, a
+    # retrained one rebuilds
+    moved = tmp_path / "elsewhere.pt"
+    moved.write_bytes(model.read_bytes())
+    _, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={moved}"])
+    assert summ["evaluate_simulated"].skipped == 2 and summ["evaluate_simulated"].done == 0
+    assert main(["train-ae", "--train", str(version_dir / "simulate"), "--skeleton", "cmu21",
+                 "--out", str(moved), "--epochs", "3", "--window", "60", "--step", "30",
+                 "--threads", "1", "--no-progress"]) == 0
+    b, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={moved}"])
+    assert summ["evaluate_simulated"].done == 2

@@ -162,6 +162,7 @@ class Build:
                         inputs["group"] = fingerprint({"members": {
                             m: {up: expected[(up, m)] for up in spec.inputs} for m in members}})
                 fp_params = {k: v for k, v in params.items() if k not in spec.path_params}
+                fp_params.update(self._content_params(spec, params))
                 prov = provenance(s, spec.code_version, fp_params, inputs, seq_id)
                 fp = fingerprint(prov)
                 expected[(s, seq_id)] = fp
@@ -172,6 +173,19 @@ class Build:
         self.raw_cache.save()
         self.plan = plan
         return plan
+
+    def _content_params(self, spec, params) -> dict:
+        """{name: "sha256:<hex>"} of the stage's ``content_params`` that name a file ("" and
+        absent are left out; a missing file fingerprints as such, and the stage itself fails
+        on it with its own message)."""
+        out = {}
+        for k in spec.content_params:
+            value = params.get(k)
+            if value:
+                path = Path(value)
+                out[k] = f"sha256:{self.raw_cache.sha256(path)}" if path.is_file() else \
+                    f"missing file {value}"
+        return out
 
     @staticmethod
     def _groups(spec, params, ids) -> dict[str, list[str]]:

@@ -69,6 +69,10 @@ class StageSpec:
     #: parameters naming folders: passed to the stage but kept out of the fingerprint, since
     #: moving data must not make shards stale (the files' contents are fingerprinted instead)
     path_params: tuple[str, ...] = ()
+    #: parameters naming a file whose *content* the output depends on (a trained model): in the
+    #: fingerprint by its sha256, not by its path, so a new model rebuilds and a moved one does
+    #: not (also list them in ``path_params``)
+    content_params: tuple[str, ...] = ()
     #: for stages that fit something across sequences (e.g. one registration per subject):
     #: (sequence id, params) -> group key, or None for "this sequence alone"
     group_by: Callable[[str, dict], str | None] | None = None

@@ -81,5 +81,6 @@ def _summarize(metrics):
 for _name, _input in (("evaluate", "debias"), ("evaluate_simulated", "simulate")):
     register_stage(StageSpec(_name, "1", DEFAULTS, _stage, inputs=(_input,), summarize=_summarize,
                              path_params=("model", "brace_model"),
+                             content_params=("model", "brace_model"),
                              description="enhancement baselines on every sequence, scored "
                              "against the reference"))
