@@ -14,7 +14,7 @@ RAW_ARG := $(if $(MHAD_ROOT),--raw-root $(MHAD_ROOT),)
 .PHONY: install system-deps mhad-extended cmu-simulated card test bench lint clean distclean
 
 install: system-deps $(VENV)/.installed
-	$(if $(TORCH_SPEC),$(PY) -m pip install -q "$(TORCH_SPEC)",)
+	$(if $(TORCH_SPEC),$(PY) -m pip install -q $(TORCH_SPEC),)
 
 # Open3D (the synthetic renderer) needs libusb-1.0 at import time.
 system-deps:
@@ -36,7 +36,9 @@ POSE_DEPS := "protobuf>=4.25.3,<5" absl-py attrs flatbuffers "scikit-image>=0.21
 # TORCH_SPEC names it, e.g. `make install TORCH_SPEC=torch==2.13.0` (CI does), because a plain
 # `torch` from PyPI is a multi-GB CUDA build; without it those methods are listed as skipped.
 # It is a step of `install` itself (not of the one-off venv set-up), so it also adds PyTorch to
-# an existing .venv.
+# an existing .venv; it is passed to pip as words, so an index can be named too, e.g.
+# TORCH_SPEC="torch --index-url https://download.pytorch.org/whl/cpu". It then keeps pip's
+# answer: an installed torch that satisfies the spec is left alone, another one is replaced.
 TORCH_SPEC ?=
 
 $(VENV)/.installed: pyproject.toml

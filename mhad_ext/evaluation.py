@@ -199,6 +199,25 @@ def drop_partial(items: list[Scored], skipped: dict) -> None:
                 i.seconds.pop(name, None)
 
 
+def drop_mixed_models(items: list[Scored], models_sha256: list[dict], skipped: dict) -> None:
+    """Remove, in place, the outputs of model-based methods whose sequences were enhanced with
+    different model files (``models_sha256``: per item, {kind: sha256} as the evaluate stage
+    records it; e.g. a model retrained and a build rerun with ``--only``), and say so in
+    ``skipped``: one row must mean one model."""
+    for kind in sorted({k for m in models_sha256 for k in m}):
+        shas = {m.get(kind) for m in models_sha256}
+        if len(shas) < 2:
+            continue
+        for name in sorted({n for i in items for n in i.outputs}):
+            if kind in MODEL_NEEDS.get(name, ()):
+                skipped[name] = (f"the sequences were enhanced with {len(shas)} different "
+                                 f"{kind} models (or some without one); rebuild every sequence "
+                                 "with one model (--force) to score it")
+                for i in items:
+                    i.outputs.pop(name, None)
+                    i.seconds.pop(name, None)
+
+
 def score(items: list[Scored], skeleton: Skeleton) -> dict:
     """Pooled metrics per method over all ``items`` (see the module docstring); a method must
     have run on every item (:func:`drop_partial`)."""
@@ -458,6 +477,8 @@ def report_from_build(version_dir: Path, stage: str, log=print) -> Path | None:
     skipped = {}
     for s in seqs:
         skipped.update(s.attrs.get("metrics", {}).get("skipped", {}))
+    drop_mixed_models(items, [s.attrs.get("metrics", {}).get("models_sha256", {}) for s in seqs],
+                      skipped)
     drop_partial(items, skipped)
     results = score(items, skeleton)
     out = write_report(Path(version_dir) / "evaluation", items, results,

@@ -325,14 +325,20 @@ def test_cmu_pipeline_runs_the_autoencoder_methods_with_a_cmu21_model(tmp_path):
         np.testing.assert_array_equal(enhanced[:, 0, 1], 0.0)      # under the root, on the floor
     kept = seq.arrays["enh_tkf-r-keep"]
     assert not np.array_equal(kept, seq.arrays["enh_tkf-r"])
+    from mhad_ext.shards.store import file_sha256
+
+    assert seq.attrs["metrics"]["models_sha256"] == {"ae": file_sha256(model)}
     # the model is in the fingerprint by content: the same file elsewhere is up to date, a
-    # retrained one rebuilds
+    # model retrained into the same path (already loaded by this process) rebuilds with it
     moved = tmp_path / "elsewhere.pt"
     moved.write_bytes(model.read_bytes())
     _, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={moved}"])
     assert summ["evaluate_simulated"].skipped == 2 and summ["evaluate_simulated"].done == 0
     assert main(["train-ae", "--train", str(version_dir / "simulate"), "--skeleton", "cmu21",
-                 "--out", str(moved), "--epochs", "3", "--window", "60", "--step", "30",
+                 "--out", str(model), "--epochs", "3", "--window", "60", "--step", "30",
                  "--threads", "1", "--no-progress"]) == 0
-    b, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={moved}"])
+    _, summ = run(pipeline, raw, out, [f"evaluate_simulated.model={model}"])
     assert summ["evaluate_simulated"].done == 2
+    again = open_dataset(version_dir, stage="evaluate_simulated")["cmu_77_01"]
+    assert again.attrs["metrics"]["models_sha256"] == {"ae": file_sha256(model)}
+    assert not np.array_equal(again.arrays["enh_ae"], seq.arrays["enh_ae"])

@@ -132,3 +132,19 @@ def test_a_method_that_ran_on_some_sequences_only_is_reported_not_scored():
                              "cannot run on this data: too short")
     assert all(set(i.outputs) == {"raw"} for i in items)
     assert score(items, MHAD16)["raw"]["mpjpe_mm"] == pytest.approx(np.sqrt(300.0))
+
+
+def test_sequences_enhanced_by_different_models_are_not_scored_as_one_method():
+    from mhad_ext.evaluation import drop_mixed_models
+
+    ref = np.zeros((10, 16, 3))
+    ok = np.ones((10, 16), bool)
+    items = [Scored(f"S01_A01_R0{k}", 30.0, ref, ok, ref, ok,
+                    {"raw": ref, "tkf": ref, "ae": ref, "tkf-a": ref}, {}) for k in (1, 2)]
+    skipped = {}
+    drop_mixed_models(items, [{"ae": "aa"}, {"ae": "bb"}], skipped)
+    assert set(skipped) == {"ae", "tkf-a"} and "2 different ae models" in skipped["ae"]
+    assert all(set(i.outputs) == {"raw", "tkf"} for i in items)
+    same = [Scored("S01_A01_R01", 30.0, ref, ok, ref, ok, {"ae": ref}, {})]
+    drop_mixed_models(same, [{"ae": "aa"}], skipped := {})
+    assert not skipped and "ae" in same[0].outputs

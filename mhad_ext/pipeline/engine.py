@@ -177,13 +177,17 @@ class Build:
     def _content_params(self, spec, params) -> dict:
         """{name: "sha256:<hex>"} of the stage's ``content_params`` that name a file ("" and
         absent are left out; a missing file fingerprints as such, and the stage itself fails
-        on it with its own message)."""
+        on it with its own message). Hashed afresh every plan, not through the raw-file cache
+        keyed by size and mtime: a retrained model of the same size, copied with its mtime
+        kept, must not pass for the old one."""
+        from ..shards.store import file_sha256
+
         out = {}
         for k in spec.content_params:
             value = params.get(k)
             if value:
                 path = Path(value)
-                out[k] = f"sha256:{self.raw_cache.sha256(path)}" if path.is_file() else \
+                out[k] = f"sha256:{file_sha256(path)}" if path.is_file() else \
                     f"missing file {value}"
         return out
 

@@ -22,8 +22,21 @@ DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-a-bones,tkf-
 PREFIX = "enh_"
 
 
-@lru_cache(maxsize=4)
+MODEL_PARAMS = (("ae", "model"), ("brace", "brace_model"))
+"""(model kind, the stage parameter naming its file)."""
+
+
 def _load_model(path: str, kind: str):
+    """The model at ``path``, read once per file content (a model retrained into the same path
+    is read again), and its sha256."""
+    from ..shards.store import file_sha256
+
+    sha = file_sha256(path)
+    return _load_model_content(path, kind, sha), sha
+
+
+@lru_cache(maxsize=4)
+def _load_model_content(path: str, kind: str, sha256: str):
     if kind == "brace":
         from ..enhance.ours import load_brace
 
@@ -37,8 +50,8 @@ def _stage(ctx: StageContext):
     seq = next(iter(ctx.inputs.values()))
     p = ctx.params
     skeleton = Skeleton("evaluated", seq.joint_names, seq.parents)
-    models = {kind: _load_model(p[key], kind) for kind, key in (("ae", "model"),
-                                                                ("brace", "brace_model")) if p[key]}
+    loaded = {kind: _load_model(p[key], kind) for kind, key in MODEL_PARAMS if p[key]}
+    models = {kind: m for kind, (m, _) in loaded.items()}
     names = [m.strip() for m in p["methods"].split(",") if m.strip()]
     outputs, seconds, skipped = run_methods(seq.positions, seq.mask,
                                             EvalContext(seq.fps, skeleton, models,
@@ -53,7 +66,8 @@ def _stage(ctx: StageContext):
         seq.arrays[f"{f}_mask"] = valid
         fields.append(f)
     seq.position_fields = tuple(fields)
-    seq.attrs["metrics"] = {"seconds": seconds, "skipped": skipped, "frames": seq.n_frames}
+    seq.attrs["metrics"] = {"seconds": seconds, "skipped": skipped, "frames": seq.n_frames,
+                            "models_sha256": {kind: sha for kind, (_, sha) in loaded.items()}}
     return seq
 
 
@@ -79,7 +93,7 @@ def _summarize(metrics):
 
 
 for _name, _input in (("evaluate", "debias"), ("evaluate_simulated", "simulate")):
-    register_stage(StageSpec(_name, "1", DEFAULTS, _stage, inputs=(_input,), summarize=_summarize,
+    register_stage(StageSpec(_name, "2", DEFAULTS, _stage, inputs=(_input,), summarize=_summarize,
                              path_params=("model", "brace_model"),
                              content_params=("model", "brace_model"),
                              description="enhancement baselines on every sequence, scored "
