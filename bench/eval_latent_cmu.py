@@ -1,6 +1,6 @@
 """The paper's CMU experiments (Table 2: AWGN σ = 100 mm and 50 % drop-out), two-fold (dev only).
 
-    python bench/eval_latent_cmu.py [--fps 120 30] [--epochs 100] [--conditions awgn100 dropout50]
+    python bench/eval_latent_cmu.py [--fps 120 30] [--epochs 300] [--conditions awgn100 dropout50]
 
 Needs the shared CMU ASF/AMC samples (``../shared/data/cmu/asf_amc``); without them it says so
 and exits 0.
@@ -12,7 +12,8 @@ and exits 0.
    acrobatic and an everyday motion (:data:`FOLDS`). Every sequence is scored by models and
    parameters chosen on the *other* fold only.
 2. **Autoencoder** per fold and rate: the CMU21 model (256 filters × 25 frames) trained on the
-   other fold's clean mocap, windows of ``--window-s`` seconds every 1/12 of a window, Adam
+   other fold's clean mocap for 300 epochs (chosen by the training loss, which was still
+   falling at 100), windows of ``--window-s`` seconds every 1/12 of a window, Adam
    lr 3e-4 (see ``bench/eval_latent_published.py``), α = 0.01, dropout 0.2, seed 0, 1 thread,
    with random yaw rotations (``augment_yaw``; not in the paper: the model frame keeps each
    motion's facing, and four training motions show few facings; ``--no-augment-yaw`` without).
@@ -134,7 +135,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fps", type=float, nargs="+", default=[120.0, 30.0])
     ap.add_argument("--conditions", nargs="+", default=["awgn100", "dropout50"])
-    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--epochs", type=int, default=300,
+                    help="training epochs per fold (default 300: at 100 the training loss was "
+                         "still falling, 0.0251 → 0.0167 at 300 for fold 0 at 120 Hz)")
     ap.add_argument("--window-s", type=float, default=2.0,
                     help="training window in seconds (default 2: the paper's 240 frames at "
                          "120 Hz)")
