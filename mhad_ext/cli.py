@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--stage", help="stage to evaluate (default: the final stage)")
     e.add_argument("--methods", default=None, help="comma-separated (default: all)")
     e.add_argument("--model", help="a trained autoencoder (mhad_ext train-ae) for ae, kf-a, "
-                   "tkf-a, tkf-a-bones, tkf-r")
+                   "tkf-a, tkf-a-bones, tkf-r, tkf-r-keep")
     e.add_argument("--brace-model", help="a trained BRACE model for the brace method")
     e.add_argument("--cross-subject", action="store_true", help="per subject, train BRACE "
                    "and the autoencoder on the other subjects' data only (neither model sees "
