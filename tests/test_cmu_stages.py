@@ -342,3 +342,28 @@ def test_cmu_pipeline_runs_the_autoencoder_methods_with_a_cmu21_model(tmp_path):
     again = open_dataset(version_dir, stage="evaluate_simulated")["cmu_77_01"]
     assert again.attrs["metrics"]["models_sha256"] == {"ae": file_sha256(model)}
     assert not np.array_equal(again.arrays["enh_ae"], seq.arrays["enh_ae"])
+
+
+def test_evaluate_stage_filter_parameters(tmp_path):
+    from mhad_ext.enhance.kalman import AdaptiveLimits, kf, tkf
+
+    raw = tmp_path / "raw"
+    write_tiny_cmu(raw / "s77", "77_01", n_frames=480, seed=0)
+    pipeline = PIPELINES / "cmu_awgn100.toml"
+    seqs = {}
+    for name, sets in (("default", []), ("set", ["evaluate_simulated.tkf_c=5",
+                                                  "evaluate_simulated.q_mm2_s3=1e6"])):
+        run(pipeline, raw, tmp_path / name, sets)
+        seqs[name] = open_dataset(tmp_path / name / "cmu_simulated_awgn100" / CMU_VERSION,
+                                  stage="evaluate_simulated")["cmu_77_01"]
+    x, mask = seqs["set"].positions.astype(np.float64), seqs["set"].mask
+    want = tkf(x, fps=30.0, q=1e6, r=100.0 ** 2, mask=mask, adaptive=AdaptiveLimits(c=5.0))
+    np.testing.assert_allclose(seqs["set"].arrays["enh_tkf"], want, atol=1e-3)
+    np.testing.assert_allclose(seqs["set"].arrays["enh_kf"], kf(x, fps=30.0, q=1e6, r=1e4,
+                                                                mask=mask), atol=1e-3)
+    default = tkf(x, fps=30.0, r=1e4, mask=mask, adaptive=True)              # r = σ² by default
+    np.testing.assert_allclose(seqs["default"].arrays["enh_tkf"], default, atol=1e-3)
+    assert np.abs(seqs["default"].arrays["enh_tkf"] - want).max() > 1.0
+    _, summ = run(pipeline, raw, tmp_path / "bad", ["evaluate_simulated.r_mm2=-1"])
+    assert summ["evaluate_simulated"].failed == 1
+    assert "r_mm2" in summ["evaluate_simulated"].failures[0][2]

@@ -6,6 +6,13 @@ Each shard keeps the input and its reference and adds one position field per met
 the methods. The build then writes ``evaluation/report.md``, ``report.json`` and figures beside
 the manifest (see :mod:`mhad_ext.evaluation`). Methods that need a model run only when its path
 is given (``model`` for the autoencoder methods); otherwise they are listed as skipped.
+
+Filter parameters, shared by every filter-based method: ``q_mm2_s3`` (white-acceleration
+density), ``r_mm2`` (measurement variance), ``tkf_c`` and ``tkf_window_frames`` (the TKF's
+adaptive limits). 0 means the library default (:mod:`mhad_ext.enhance.kalman`); for a simulated
+AWGN corruption r defaults to σ² instead. On clean CMU data with simulated corruptions the
+D-Mocap default c = 0.05 clips fast motion; bench/eval_latent_cmu.py chose c = 5 on every fold
+(``--set evaluate_simulated.tkf_c=5``).
 """
 from __future__ import annotations
 
@@ -18,7 +25,11 @@ from ..pipeline.stage import StageContext, StageSpec, register_stage
 from ..skeletons import Skeleton
 
 DEFAULTS = {"methods": "raw,kf,kf-rts,tkf,tkf-rts,ae,kf-a,tkf-a,tkf-a-bones,tkf-r,tkf-r-keep,brace-nomodel,brace",
-            "model": "", "brace_model": ""}
+            "model": "", "brace_model": "",
+            "q_mm2_s3": 0.0, "r_mm2": 0.0, "tkf_c": 0.0, "tkf_window_frames": 0}
+FILTER_PARAMS = {"q_mm2_s3": "q", "r_mm2": "r", "tkf_c": "tkf_c",
+                 "tkf_window_frames": "tkf_window_frames"}
+"""Stage parameter → the key of :class:`~mhad_ext.evaluation.EvalContext` params (0 = unset)."""
 PREFIX = "enh_"
 
 
@@ -46,6 +57,20 @@ def _load_model_content(path: str, kind: str, sha256: str):
     return MotionModel.load(path)
 
 
+def _filter_params(params: dict) -> dict:
+    out = {}
+    for name, key in FILTER_PARAMS.items():
+        value = params.get(name, 0)
+        if value < 0:
+            from ..errors import ConfigError
+
+            raise ConfigError(f"evaluate: {name} = {value} must be positive (0 = the default)",
+                              fix=f"e.g. --set evaluate.{name}=0")
+        if value:
+            out[key] = int(value) if key == "tkf_window_frames" else float(value)
+    return out
+
+
 def _stage(ctx: StageContext):
     seq = next(iter(ctx.inputs.values()))
     p = ctx.params
@@ -56,7 +81,8 @@ def _stage(ctx: StageContext):
     outputs, seconds, skipped = run_methods(seq.positions, seq.mask,
                                             EvalContext(seq.fps, skeleton, models,
                                                         camera_centre_mm=camera_centre_of(seq),
-                                                        params=filter_params_for(seq.attrs)),
+                                                        params=filter_params_for(
+                                                            seq.attrs, _filter_params(p))),
                                             names)
     fields = list(seq.position_fields)
     for name, out in outputs.items():
