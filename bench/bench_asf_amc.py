@@ -23,33 +23,20 @@ Writes bench/results/asf_amc.json (atomically) and prints a table.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import best_time_s, environment, write_results  # noqa: E402
 
-from mhad_ext.atomic import write_text_atomic
 from mhad_ext.io.asf_amc import forward_kinematics_asf, read_amc, read_asf
 from mhad_ext.io.bvh import forward_kinematics, read_bvh
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parents[1] / "shared" / "data" / "cmu"
 RESULTS = HERE / "results" / "asf_amc.json"
-
-
-def best_time_s(func, repeats):
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = func()
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def tile_amc(src: Path, dst: Path, times: int) -> int:
@@ -177,8 +164,7 @@ def main(argv=None) -> int:
         "peer_total_fps": peer_total_fps, "speedup_total": ours_total_fps / peer_total_fps,
         "speedup_fk": (n / t_fk) / (k / t_peer_fk), "max_abs_diff_mm": max_diff,
         **bvh_row,
-        "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
-                        "cpus": os.cpu_count(), "machine": platform.machine()},
+        "environment": environment(),
     }
     print(f"ASF/AMC parsing + forward kinematics, {n:,} frames x {sk.n_joints} joints")
     print(f"{'':24}{'parse fps':>12}{'FK fps':>12}{'total fps':>12}")
@@ -190,8 +176,7 @@ def main(argv=None) -> int:
               f"{bvh_row['bvh_fps']:12,.0f}")
     print(f"speed-up {report['speedup_total']:.1f}x overall, {report['speedup_fk']:.0f}x in FK; "
           f"max |ours - per-frame| = {max_diff:.2e} mm")
-    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
-    print(f"written {RESULTS}")
+    write_results(RESULTS, report)
     return 0 if max_diff < 1e-6 else 1
 
 

@@ -7,18 +7,14 @@ Prints a table and writes bench/results/hampel.json. See bench/README.md.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import sys
 import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import median_filter
+from timing import best_time_s, environment, write_results  # noqa: E402
 
-from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.stages.debias import joint_bias_mm, remove_bias
 from mhad_ext.stages.hampel import hampel_filter
 from mhad_ext.stages.register import register_sequence
@@ -26,16 +22,6 @@ from mhad_ext.stages.register import register_sequence
 RESULTS = Path(__file__).resolve().parent / "results" / "hampel.json"
 TARGET_VS_HAMPEL = 100.0   # ours must be at least this many times faster than PyPI hampel
 TARGET_VS_MEDIAN = 10.0    # and at most this many times slower than a plain median filter
-
-
-def best_time_s(func, repeats):
-    """Best wall time of ``repeats`` calls, and the last result."""
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = func()
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def spiky_noise(n_frames, n_channels, seed):
@@ -138,12 +124,9 @@ def main(argv=None):
     except PackageNotFoundError:
         hampel_version = None
     report = {"hampel": hampel_result, "register_debias": register_result,
-              "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
-                              "hampel": hampel_version, "cpus": os.cpu_count(),
-                              "machine": platform.machine()}}
+              "environment": environment(hampel=hampel_version)}
     print_table(report)
-    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
-    print(f"\nwritten {RESULTS}")
+    write_results(RESULTS, report)
 
 
 def print_table(report):

@@ -24,17 +24,13 @@ Prints a table and writes bench/results/kalman.json (atomically).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import sys
 import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
+from timing import best_time_s, environment, write_results  # noqa: E402
 
-from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.enhance.kalman import (
     DEFAULT_Q_MM2_S3,
     DEFAULT_R_MM2,
@@ -50,16 +46,6 @@ FPS = 30.0
 TARGET_VS_FILTERPY = 30.0   # tkf must be at least this many times faster than filterpy
 TARGET_FULL_SET_S = 5.0     # and filter the full-size set in less than this
 N_SEQUENCES, TOTAL_FRAMES = 659, 150_000
-
-
-def best_time_s(func, repeats):
-    """Best wall time of ``repeats`` calls, and the last result."""
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = func()
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def noisy_walk(n_frames, n_joints, seed, missing=0.02):
@@ -216,12 +202,9 @@ def main(argv=None):
     except PackageNotFoundError:
         filterpy_version = None
     report = {"peer": peer, "full_set": full,
-              "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
-                              "scipy": version("scipy"), "filterpy": filterpy_version,
-                              "cpus": os.cpu_count(), "machine": platform.machine()}}
+              "environment": environment(scipy=version("scipy"), filterpy=filterpy_version)}
     print_table(report)
-    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
-    print(f"\nwritten {RESULTS}")
+    write_results(RESULTS, report)
 
 
 def print_table(report):

@@ -22,29 +22,19 @@ Prints a table and writes bench/results/latent.json (atomically).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from timing import best_time_s, environment, write_results  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "latent.json"
 TARGET_MS_PER_FRAME = 1.0
 PAPER_MS_PER_FRAME = 180.0
 FPS = 30.0
-
-
-def best_s(func, repeats):
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = func()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def synthetic_model(seed=0):
@@ -68,7 +58,6 @@ def main(argv=None) -> int:
     import torch
     import torch.nn.functional as F
 
-    from mhad_ext.atomic import write_text_atomic
     from mhad_ext.enhance.autoencoder import MotionModel, to_network
     from mhad_ext.enhance.kalman import tkf
     from mhad_ext.enhance.latent import DEFAULT_ITERATIONS, ae_only, kf_a, tkf_a, tkf_r
@@ -122,8 +111,8 @@ def main(argv=None) -> int:
     def stride2():
         with torch.no_grad():
             return net.decode(h, kernel)
-    s_lit, y_lit = best_s(literal, args.repeats * 4)
-    s_fast, y_fast = best_s(stride2, args.repeats * 4)
+    s_lit, y_lit = best_time_s(literal, args.repeats * 4)
+    s_fast, y_fast = best_time_s(stride2, args.repeats * 4)
     decoder = {"literal_ms": 1000 * s_lit, "stride2_ms": 1000 * s_fast,
                "max_abs_difference": float((y_lit - y_fast).abs().max())}
 
@@ -135,9 +124,7 @@ def main(argv=None) -> int:
               "decoder_step_1000_frames": decoder, "tkf_a_ms_per_frame": tkf_a_ms,
               "target_ms_per_frame": TARGET_MS_PER_FRAME, "meets_target":
               tkf_a_ms <= TARGET_MS_PER_FRAME, "paper_ms_per_frame": PAPER_MS_PER_FRAME,
-              "machine": {"python": platform.python_version(), "numpy": np.__version__,
-                          "torch": torch.__version__, "cpus": os.cpu_count(),
-                          "load_average": os.getloadavg()}}
+              "machine": environment(torch=torch.__version__, load_average=os.getloadavg())}
     print(f"{n} frames × 16 joints, {report['threads']} threads, best of {args.repeats}")
     heads = "".join(f" {f'ms/frame @{t}':>13s}" for t in by_threads)
     print(f"{'method':45s}{heads}")
@@ -148,8 +135,7 @@ def main(argv=None) -> int:
           f"{decoder['stride2_ms']:.1f} ms (max |diff| {decoder['max_abs_difference']:.2g})")
     print(f"TKF-A: {tkf_a_ms:.3f} ms/frame (target ≤ {TARGET_MS_PER_FRAME}; paper "
           f"{PAPER_MS_PER_FRAME:g}) -> {'OK' if report['meets_target'] else 'MISSED'}")
-    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    write_results(RESULTS, report)
     return 0
 
 

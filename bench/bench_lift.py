@@ -17,17 +17,14 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from timing import best_time_s, environment, write_results  # noqa: E402
 
-from mhad_ext.atomic import write_text_atomic  # noqa: E402
 from mhad_ext.camera import kinect_camera  # noqa: E402
 from mhad_ext.io.netpbm import read_pgm, write_pgm  # noqa: E402
 from mhad_ext.pose.lift import SAMPLERS, lift_sequence  # noqa: E402
@@ -38,15 +35,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "lift.json"
 VIDEO = Path(__file__).resolve().parents[2] / "shared" / "data" / "video" / "cam01.mp4"
 TARGET_NEAREST_FPS = 10_000.0
 H, W = 480, 640
-
-
-def best_time_s(func, repeats):
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = func()
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def depth_stack(n_frames, seed):
@@ -151,12 +139,9 @@ def main(argv=None):
     report = {"lift": bench_lift(args.frames, args.joints, args.repeats),
               "context": bench_context(args.repeats),
               "mediapipe": bench_mediapipe(args.mediapipe_frames),
-              "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
-                              "opencv": cv2.__version__, "threads": 1, "cpus": os.cpu_count(),
-                              "machine": platform.machine()}}
+              "environment": environment(opencv=cv2.__version__, threads=1)}
     print_table(report)
-    write_text_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
-    print(f"\nwritten {RESULTS}")
+    write_results(RESULTS, report)
 
 
 def print_table(report):

@@ -204,11 +204,7 @@ def kf(z, *, fps: float, q: float = DEFAULT_Q_MM2_S3, r: float = DEFAULT_R_MM2, 
         pvv = pvv - k_v * ppv                  # P⁺ = (I − K·H)·P⁻
         one_minus = c.one - k_p
         ppp, ppv = ppp * one_minus, ppv * one_minus
-        if k in m.starts:
-            m.start(k, p, v, ppp, ppv, pvv)
-        out[k] = p
-        if rts:
-            history[k] = (p, v, ppp, ppv, pvv)
+        m.record(k, out, history, p, v, ppp, ppv, pvv)
     return m.finish(out, history)
 
 
@@ -288,11 +284,7 @@ def tkf(z, *, fps: float, q: float = DEFAULT_Q_MM2_S3, r: float = DEFAULT_R_MM2,
         pvv = pvv - (k_v * p_safe) * ppv       # P⁺ = (I − K·p_un·H)·P⁻
         one_minus = c.one - k_p * p_safe
         ppp, ppv = ppp * one_minus, ppv * one_minus
-        if k in m.starts:
-            m.start(k, p, v, ppp, ppv, pvv)
-        out[k] = p
-        if rts:
-            history[k] = (p, v, ppp, ppv, pvv)
+        m.record(k, out, history, p, v, ppp, ppv, pvv)
     return m.finish(out, history)
 
 
@@ -501,6 +493,15 @@ class _Measurements:
         ppp[channels] = self.r
         ppv[channels] = 0.0
         pvv[channels] = self.v0_var
+
+    def record(self, k, out, history, p, v, ppp, ppv, pvv):
+        """After the update of step k: start the channels whose first sample is k (in place),
+        then store the output and, for the smoother, the posterior."""
+        if k in self.starts:
+            self.start(k, p, v, ppp, ppv, pvv)
+        out[k] = p
+        if history is not None:
+            history[k] = (p, v, ppp, ppv, pvv)
 
     def outputs(self, rts):
         """The (T, C) output and, for the smoother, the (T, 5, C) posteriors."""
