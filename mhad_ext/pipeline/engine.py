@@ -149,6 +149,8 @@ class Build:
                 ids = [i for i in ids if any(fnmatch.fnmatchcase(i, g) for g in self.only)]
             ids_of[s] = ids
             groups = self._groups(spec, params, ids)
+            fp_params = {k: v for k, v in params.items() if k not in spec.path_params}
+            fp_params.update(self._content_params(spec, params))   # files hashed once
             items = []
             for seq_id in ids:
                 if spec.is_source:
@@ -161,9 +163,7 @@ class Build:
                     if len(members) > 1 or members != [seq_id]:
                         inputs["group"] = fingerprint({"members": {
                             m: {up: expected[(up, m)] for up in spec.inputs} for m in members}})
-                fp_params = {k: v for k, v in params.items() if k not in spec.path_params}
-                fp_params.update(self._content_params(spec, params))
-                prov = provenance(s, spec.code_version, fp_params, inputs, seq_id)
+                prov = provenance(s, spec.code_version, dict(fp_params), inputs, seq_id)
                 fp = fingerprint(prov)
                 expected[(s, seq_id)] = fp
                 state, reason = self._judge(s, seq_id, fp, prov)

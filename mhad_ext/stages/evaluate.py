@@ -20,6 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..evaluation import EvalContext, Scored, camera_centre_of, filter_params_for, run_methods
 from ..pipeline.stage import StageContext, StageSpec, register_stage
 from ..skeletons import Skeleton
@@ -62,8 +63,6 @@ def _filter_params(params: dict) -> dict:
     for name, key in FILTER_PARAMS.items():
         value = params.get(name, 0)
         if value < 0:
-            from ..errors import ConfigError
-
             raise ConfigError(f"evaluate: {name} = {value} must be positive (0 = the default)",
                               fix=f"e.g. --set evaluate.{name}=0")
         if value:
