@@ -81,11 +81,10 @@ def build(condition: str, fps: float, out: Path):
 
 
 def pooled_rmse_mm(outputs: list[np.ndarray], refs: list[np.ndarray]) -> float:
+    from mhad_ext.evaluation import concat_sequences
     from mhad_ext.metrics import rmse_per_coordinate_mm
 
-    pad = np.full((1,) + refs[0].shape[1:], np.nan)
-    return rmse_per_coordinate_mm(np.concatenate([a for o in outputs for a in (o, pad)]),
-                                  np.concatenate([a for r in refs for a in (r, pad)]))
+    return rmse_per_coordinate_mm(concat_sequences(outputs), concat_sequences(refs))
 
 
 def choose_filter(seqs, sigma_mm: float) -> dict:

@@ -15,6 +15,8 @@ subject's sequences with models trained without that subject (:func:`cross_subje
 from __future__ import annotations
 
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -178,7 +180,9 @@ def run_methods(x, mask, ctx: EvalContext, names) -> tuple[dict, dict, dict]:
     return outputs, seconds, skipped
 
 
-def _concat(arrays: list[np.ndarray]) -> np.ndarray:
+def concat_sequences(arrays: list[np.ndarray]) -> np.ndarray:
+    """Sequences (T_i, ...) joined along time with one NaN (or False) frame between them, so
+    pooled metrics take every frame and per-frame speeds never span two sequences."""
     pad = np.full((1,) + arrays[0].shape[1:], np.nan if arrays[0].dtype.kind == "f" else False,
                   dtype=arrays[0].dtype)
     return np.concatenate([a for arr in arrays for a in (arr, pad)][:-1])
@@ -192,11 +196,16 @@ def drop_partial(items: list[Scored], skipped: dict) -> None:
         ran = sum(name in i.outputs for i in items)
         if ran < len(items):
             why = skipped.get(name, "")
-            skipped[name] = (f"ran on {ran} of {len(items)} sequences, so it is not scored"
-                             + (f"; on the others: {why}" if why else ""))
-            for i in items:
-                i.outputs.pop(name, None)
-                i.seconds.pop(name, None)
+            _unscore(items, name, skipped, f"ran on {ran} of {len(items)} sequences, so it is "
+                     "not scored" + (f"; on the others: {why}" if why else ""))
+
+
+def _unscore(items: list[Scored], name: str, skipped: dict, why: str) -> None:
+    """Take method ``name`` out of every item and record ``why`` in ``skipped``."""
+    skipped[name] = why
+    for i in items:
+        i.outputs.pop(name, None)
+        i.seconds.pop(name, None)
 
 
 def drop_mixed_models(items: list[Scored], models_sha256: list[dict], skipped: dict) -> None:
@@ -210,12 +219,9 @@ def drop_mixed_models(items: list[Scored], models_sha256: list[dict], skipped: d
             continue
         for name in sorted({n for i in items for n in i.outputs}):
             if kind in MODEL_NEEDS.get(name, ()):
-                skipped[name] = (f"the sequences were enhanced with {len(shas)} different "
-                                 f"{kind} models (or some without one); rebuild every sequence "
-                                 "with one model (--force) to score it")
-                for i in items:
-                    i.outputs.pop(name, None)
-                    i.seconds.pop(name, None)
+                _unscore(items, name, skipped, f"the sequences were enhanced with {len(shas)} "
+                         f"different {kind} models (or some without one); rebuild every "
+                         "sequence with one model (--force) to score it")
 
 
 def score(items: list[Scored], skeleton: Skeleton) -> dict:
@@ -226,8 +232,8 @@ def score(items: list[Scored], skeleton: Skeleton) -> dict:
     if missing or any(set(i.outputs) - set(names) for i in items):
         raise ValueError(f"score: methods {missing or 'beyond the first item'} did not run on "
                          "every sequence; call drop_partial first.")
-    ref = _concat([i.ref for i in items])
-    ref_mask = _concat([i.ref_mask for i in items])
+    ref = concat_sequences([i.ref for i in items])
+    ref_mask = concat_sequences([i.ref_mask for i in items])
     frames = sum(len(i.x) for i in items)
     fps = float(np.median([i.fps for i in items]))
     has_angles = all(j in skeleton.joint_names for j in ("MidHip", "LHip", "RHip", "LKnee",
@@ -235,7 +241,7 @@ def score(items: list[Scored], skeleton: Skeleton) -> dict:
     has_quadrants = all(j in skeleton.joint_names for q in metrics.QUADRANTS.values() for j in q)
     out = {}
     for name in names:
-        est = _concat([i.outputs[name] for i in items])
+        est = concat_sequences([i.outputs[name] for i in items])
         r = {"mpjpe_mm": metrics.mpjpe_mm(est, ref, mask_ref=ref_mask),
              "rmse_coord_mm": metrics.rmse_per_coordinate_mm(est, ref, mask_ref=ref_mask),
              "per_joint_mpjpe_mm": metrics.mpjpe_mm(est, ref, mask_ref=ref_mask,
@@ -268,9 +274,6 @@ def condition_of(dataset: str, attrs: dict) -> str | None:
 
 
 def _cpu_note() -> str:
-    import os
-    import sys
-
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     torch = sys.modules.get("torch")
     threads = f", {torch.get_num_threads()} PyTorch thread(s)" if torch is not None else ""
