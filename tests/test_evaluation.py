@@ -453,3 +453,50 @@ def test_the_papers_table_1_per_joint_with_its_numbers_beside_ours():
     assert "| kf |" not in md and " kf (paper)" not in md.replace("ekf (paper)", "").replace("tkf (paper)", "")   # no plain KF in the paper's Table 1
     synthetic = "\n".join(table1_lines(results, MHAD16.joint_names, comparable=False))
     assert "(paper)" not in synthetic and "19.4" not in synthetic and "not set beside" in synthetic
+
+
+def test_a_method_with_a_many_function_runs_once_for_many_sequences(tmp_path):
+    """run_methods_many (what `mhad_ext evaluate` calls) runs a method's ``many`` function once
+    for the sequences of a chunk, with the same outputs as one call per sequence; its time is
+    shared in proportion to the frames; when it cannot run on one sequence, each runs alone,
+    so only that one is skipped and says why."""
+    from mhad_ext.enhance.registry import Method, MethodContext, run_methods, run_methods_many
+
+    calls = []
+
+    def one(x, mask, ctx, gain=1.0):
+        if not np.isfinite(x).any():
+            raise ValueError("no valid sample")
+        return x * gain
+
+    def many(xs, masks, ctxs, gain=1.0):
+        calls.append(len(xs))
+        return [one(x, m, c, gain) for x, m, c in zip(xs, masks, ctxs)]
+
+    m = Method("test-gain", one, "x × gain", in_paper=False, options={"gain": 2.0}, many=many)
+    rng = np.random.default_rng(0)
+    xs = [rng.normal(0, 100, (n, 16, 3)) for n in (30, 60, 90)]
+    masks = [np.ones(x.shape[:2], bool) for x in xs]
+    ctxs = [MethodContext(30.0, MHAD16) for _ in xs]
+    runs = run_methods_many(xs, masks, ctxs, ["raw", "test-gain"], extra={"test-gain": m})
+    assert calls == [3]
+    for x, mask, ctx, (outputs, seconds, skipped) in zip(xs, masks, ctxs, runs):
+        plain, _, _ = run_methods(x, mask, ctx, ["raw", "test-gain"], extra={"test-gain": m})
+        assert outputs.keys() == plain.keys() == {"raw", "test-gain"} and not skipped
+        np.testing.assert_array_equal(outputs["test-gain"], plain["test-gain"])
+        np.testing.assert_array_equal(outputs["test-gain"], 2.0 * x)
+    shares = [r[1]["test-gain"] / len(x) for r, x in zip(runs, xs)]
+    assert shares == pytest.approx([shares[0]] * 3, rel=1e-9)
+    # one sequence it cannot run on: the others still have their outputs
+    calls.clear()
+    xs[1][:] = np.nan
+    runs = run_methods_many(xs, masks, ctxs, ["test-gain"], extra={"test-gain": m})
+    assert calls == [3]
+    assert [sorted(r[0]) for r in runs] == [["test-gain"], [], ["test-gain"]]
+    assert runs[1][2] == {"test-gain": "cannot run on this data: no valid sample"}
+    # `mhad_ext evaluate` gives it the sequences of a chunk together
+    calls.clear()
+    ds = noisy_dataset(tmp_path / "v", n=3, frames=120)
+    r = evaluate_dataset(ds, methods=("raw", "test-gain"), out_dir=tmp_path / "rep",
+                         log=lambda *a: None, extra_methods={"test-gain": m})
+    assert calls == [3] and r["results"]["test-gain"]["coverage"] == pytest.approx(1.0)

@@ -228,3 +228,53 @@ def test_long_input_gaps_are_missing_in_the_latent_methods_output(model, motion)
     for name, out in outputs.items():
         assert np.isnan(out[100:130, 3]).all() and np.isfinite(out[100:106, 5]).all(), name
         assert np.isfinite(np.delete(out, 3, axis=1)).all(), name
+
+
+@pytest.fixture(scope="module")
+def takes():
+    """Takes of many lengths (odd, even, shorter than the filter width, long), 10 % missing."""
+    xs, masks = [], []
+    for k, n in enumerate([7, 40, 41, 120, 239, 240, 333, 1000]):
+        clean = walking_figure(n, np.random.default_rng(20 + k), walk_mm_s=500)
+        mask = np.random.default_rng(60 + k).random(clean.shape[:2]) > 0.1
+        mask[:, 0] = True
+        xs.append(clean + np.random.default_rng(40 + k).normal(0, 40, clean.shape))
+        masks.append(mask)
+    return xs, masks
+
+
+@pytest.mark.parametrize("bone_weight", [0.0, 1.0])
+def test_assisted_many_equals_one_call_per_sequence(model, takes, bone_weight):
+    """The batched latent optimisation (short takes padded together, issue 14) solves each
+    take's own problem: in float64 arithmetic it equals one call per take within 1e-6 mm, for
+    every grouping of the takes. In float32 (the models' own) the same sums are grouped
+    differently by the BLAS kernels for different batch shapes, and 50 Adam steps carry that
+    rounding to at most a few 1e-4 mm here (float32 resolves about 1e-4 mm at 1 m); the check
+    there is 0.01 mm."""
+    import copy
+
+    from mhad_ext.enhance.latent import assisted_many
+
+    xs, masks = takes
+    targets = [tkf(x, fps=FPS, adaptive=True, mask=m) for x, m in zip(xs, masks)]
+    model64 = copy.deepcopy(model)
+    model64.network.double()
+    for m, atol in ((model64, 1e-6), (model, 1e-2)):
+        one = [assisted(x, mask, m, t, bone_weight=bone_weight)
+               for x, mask, t in zip(xs, masks, targets)]
+        for batch_frames in (300, 16384):                # 6 batches, and 1
+            many = assisted_many(xs, masks, m, targets, bone_weight=bone_weight,
+                                 batch_frames=batch_frames)
+            for a, b in zip(one, many):
+                np.testing.assert_allclose(b, a, rtol=0, atol=atol)
+    # the padded steps really moved the codes: the result is not the input's decoding
+    zero = assisted_many(xs, masks, model, targets, iterations=0)
+    assert min(np.abs(a - b).max() for a, b in zip(zero, many)) > 1.0
+
+
+def test_assisted_many_checks_its_lists(model, takes):
+    from mhad_ext.enhance.latent import assisted_many
+
+    xs, masks = takes
+    with pytest.raises(ValueError, match="2 inputs, 1 masks and 2 targets"):
+        assisted_many(xs[:2], masks[:1], model, xs[:2])

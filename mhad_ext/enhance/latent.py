@@ -57,10 +57,13 @@ MPJPE for raw / AE / TKF / TKF-A / TKF-A with the bone term: S01 95.7 / 76.1 / 6
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
 from .autoencoder import (
+    Frame,
     MotionModel,
     fill_gaps,
     from_network,
@@ -164,13 +167,76 @@ def assisted(x, mask, model: MotionModel, target, *, iterations: int = DEFAULT_I
 
     Returns (T, J, 3) float64 mm. The network's parameters are not modified.
     """
+    return assisted_many([x], [mask], model, [target], iterations=iterations, lr=lr,
+                         bone_weight=bone_weight, bone_lengths_mm=[bone_lengths_mm],
+                         hip_heights_mm=[hip_height_mm], project=project)[0]
+
+
+DEFAULT_BATCH_FRAMES = 4096
+"""Padded frames whose hidden units :func:`assisted_many` optimises in one Adam loop. A step's
+fixed cost (a dozen PyTorch calls) then spreads over many short takes instead of one; the
+memory is about 4 kB per frame."""
+
+
+def assisted_many(xs, masks, model: MotionModel, targets, *,
+                  iterations: int = DEFAULT_ITERATIONS, lr: float = DEFAULT_LR,
+                  bone_weight: float = 0.0, bone_lengths_mm=None, hip_heights_mm=None,
+                  project: bool = True, batch_frames: int = DEFAULT_BATCH_FRAMES) -> list:
+    """:func:`assisted` of many sequences, the same result for each as one call per sequence.
+
+    ``xs``, ``masks``, ``targets``: one entry per sequence, as :func:`assisted` takes them
+    (``masks`` entries may be None). ``bone_lengths_mm`` and ``hip_heights_mm``: None, or one
+    entry (None = the default) per sequence. Sequences of similar length (sorted by length) are
+    padded to a common length, at most ``batch_frames`` padded frames together, and optimised
+    in one Adam loop: each sequence's hidden units see only its own objective (its own mean
+    over its valid entries, padding weighted 0 and padded units held at the value that decodes
+    to nothing), and Adam updates each unit from its own gradient, so batching changes the
+    arithmetic's grouping only, not the problem. Returns a list of (T, J, 3) float64 mm.
+    """
+    n = len(xs)
+    if not (len(masks) == len(targets) == n):
+        raise ValueError(f"assisted_many: {n} inputs, {len(masks)} masks and {len(targets)} "
+                         "targets; give one of each per sequence.")
+    if int(iterations) != iterations or iterations < 0 or not lr > 0:
+        raise ValueError(f"iterations must be an integer ≥ 0 and lr > 0, got {iterations!r}, "
+                         f"{lr!r}.")
+    lengths = [None] * n if bone_lengths_mm is None else list(bone_lengths_mm)
+    hips = [None] * n if hip_heights_mm is None else list(hip_heights_mm)
+    net = model.network
+    was_training = net.training
+    net.eval()
+    try:
+        problems = [_latent_problem(xs[i], masks[i], model, targets[i], hips[i], lengths[i],
+                                    bone_weight > 0) for i in range(n)]
+        out: list = [None] * n
+        for batch in _batches([p.target.shape[1] for p in problems], batch_frames):
+            ys = _optimise([problems[i] for i in batch], model, int(iterations), lr,
+                           bone_weight, project)
+            for i, y in zip(batch, ys):
+                out[i] = from_network(model, y, problems[i].frame)
+    finally:
+        net.train(was_training)
+    return out
+
+
+@dataclass
+class _Latent:
+    """One sequence's problem of :func:`assisted`, in the model frame."""
+
+    code: torch.Tensor            # (H, T'/2) the input's hidden units, where Adam starts
+    target: torch.Tensor          # (C, T') the target
+    weight: torch.Tensor          # (C, T') 1 where the target is valid, else 0
+    to_mean_mm2: float            # weighted squared error sum → mean over valid entries, mm²
+    frame: Frame
+    bone_lengths_mm: torch.Tensor | None
+
+
+def _latent_problem(x, mask, model: MotionModel, target, hip_height_mm, bone_lengths_mm,
+                    bone_term: bool) -> _Latent:
     target = np.asarray(target, dtype=np.float64)
     if target.shape != np.shape(x):
         raise ValueError(f"target has shape {target.shape} but x has {np.shape(x)}: the target "
                          "must be the filtered positions of the same frames and joints.")
-    if int(iterations) != iterations or iterations < 0 or not lr > 0:
-        raise ValueError(f"iterations must be an integer ≥ 0 and lr > 0, got {iterations!r}, "
-                         f"{lr!r}.")
     t_valid = valid_samples(target)
     if not t_valid[:, 0].any():
         raise ValueError("the target's root has no valid sample; the target is centred on it.")
@@ -182,51 +248,90 @@ def assisted(x, mask, model: MotionModel, target, *, iterations: int = DEFAULT_I
                        3, axis=1).T.astype(np.float32)                     # (C, T)
     if weight.shape[1] % 2:
         weight = np.concatenate([weight, np.zeros((weight.shape[0], 1), np.float32)], axis=1)
-    weight = torch.from_numpy(weight)[None]
-    n_valid = weight.sum().clamp_min(1.0)
     to_mm2 = (model.std_mm / frame.scale) ** 2                            # model frame → mm²
+    lengths = None
+    if bone_term:
+        n_bones = len(model.skeleton.bones())
+        if bone_lengths_mm is None:
+            bone_lengths_mm = model.reference_bone_lengths_mm(hip_height_mm)
+        lengths = torch.as_tensor(np.asarray(bone_lengths_mm, dtype=np.float64))
+        if lengths.shape != (n_bones,):
+            raise ValueError(f"bone_lengths_mm must have {n_bones} values (the bones of "
+                             f"{model.skeleton.name}), got shape {tuple(lengths.shape)}.")
+    dtype = model.network.encoder.weight.dtype      # float32, or float64 for exact checks
+    with torch.no_grad():
+        code = model.network.encode(x_in.to(dtype))[0]
+    return _Latent(code, t_in[0].to(dtype), torch.from_numpy(weight).to(dtype),
+                   to_mm2 / max(float(weight.sum()), 1.0), frame, lengths)
 
+
+def _batches(lengths, batch_frames: int) -> list[list[int]]:
+    """Indices grouped by length (shortest first), each group's count × its longest length ≤
+    ``batch_frames`` (a longer sequence is a group of its own)."""
+    order = sorted(range(len(lengths)), key=lambda i: lengths[i])
+    groups: list[list[int]] = []
+    for i in order:
+        if groups and (len(groups[-1]) + 1) * lengths[i] <= batch_frames:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: float,
+              bone_weight: float, project: bool) -> list[torch.Tensor]:
+    """The decoded (1, C, T') outputs of the problems, optimised together (:func:`assisted_many`)."""
     net = model.network
-    was_training = net.training
-    net.eval()
+    n, width = len(problems), max(p.target.shape[1] for p in problems)
+    dtype = problems[0].target.dtype
+    h = torch.zeros(n, net.n_hidden, width // 2, dtype=dtype)
+    live = torch.zeros(n, 1, width // 2, dtype=dtype)   # 1 on a sequence's own hidden units
+    target = torch.zeros(n, net.n_channels, width, dtype=dtype)
+    weight = torch.zeros(n, net.n_channels, width, dtype=dtype)
+    for b, p in enumerate(problems):
+        h[b, :, :p.code.shape[1]] = p.code
+        live[b, :, :p.code.shape[1]] = 1.0
+        target[b, :, :p.target.shape[1]] = p.target
+        weight[b, :, :p.target.shape[1]] = p.weight
+    to_mean = torch.tensor([p.to_mean_mm2 for p in problems], dtype=dtype)
+    with torch.no_grad():
+        kernel = net.unpooled_kernel()
+        bias = net.encoder.bias.detach()[None, :, None]
+
+    def decode(units):
+        # padded units decode to nothing, as the missing columns of a shorter sequence do
+        return torch.nn.functional.conv_transpose1d((units - bias) * live, kernel, stride=2,
+                                                    padding=net.width // 2)
+
     bone_term = bone_weight > 0
     if bone_term:
         child, parent = (torch.tensor(v) + 1 for v in zip(*model.skeleton.bones()))  # +phantom
-        if bone_lengths_mm is None:
-            bone_lengths_mm = model.reference_bone_lengths_mm(hip_height_mm)
-        lengths = torch.as_tensor(np.asarray(bone_lengths_mm, dtype=np.float32))
-        if lengths.shape != (len(child),):
-            raise ValueError(f"bone_lengths_mm must have {len(child)} values (the bones of "
-                             f"{model.skeleton.name}), got shape {tuple(lengths.shape)}.")
-        mean = torch.from_numpy(model.mean.astype(np.float32))[:, None]
-        n_frames = frame.n_frames
-    try:
-        with torch.no_grad():
-            h = net.encode(x_in)
-            kernel = net.unpooled_kernel()
-        h = h.clone().requires_grad_(True)
-        bias = net.encoder.bias.detach()
-        opt = torch.optim.Adam([h], lr=lr)
-        for _ in range(int(iterations)):
-            opt.zero_grad()
-            y = torch.nn.functional.conv_transpose1d(h - bias[None, :, None], kernel,
-                                                     stride=2, padding=net.width // 2)
-            loss = (((y - t_in) ** 2) * weight).sum() / n_valid * to_mm2
-            if bone_term:
-                p = ((y[0, :, :n_frames] * model.std_mm + mean) / frame.scale)
-                p = p.T.reshape(n_frames, -1, 3)
-                length = (p[:, child] - p[:, parent]).norm(dim=-1)
-                loss = loss + bone_weight * ((length - lengths) ** 2).mean()
-            loss.backward()
-            opt.step()
-            if project:
-                with torch.no_grad():
-                    h.clamp_(min=0.0)
-        with torch.no_grad():
-            y = net.decode(h.detach(), kernel)
-    finally:
-        net.train(was_training)
-    return from_network(model, y, frame)
+        lengths = torch.stack([p.bone_lengths_mm for p in problems]).to(dtype)[:, None, :]
+        mean = torch.from_numpy(model.mean).to(dtype)[None, :, None]
+        scale = torch.tensor([p.frame.scale for p in problems], dtype=dtype)
+        frames = torch.tensor([p.frame.n_frames for p in problems])
+        in_take = (torch.arange(width)[None, :] < frames[:, None]).to(dtype)[..., None]
+        per_mean = 1.0 / (frames.to(dtype) * len(child))          # the mean over (T, bones)
+    h.requires_grad_(True)
+    opt = torch.optim.Adam([h], lr=lr)
+    for _ in range(iterations):
+        opt.zero_grad()
+        y = decode(h)
+        loss = ((((y - target) ** 2) * weight).sum(dim=(1, 2)) * to_mean).sum()
+        if bone_term:
+            p = (y * model.std_mm + mean) / scale[:, None, None]               # (n, C, T') mm
+            p = p.transpose(1, 2).reshape(n, width, -1, 3)
+            length = (p[:, :, child] - p[:, :, parent]).norm(dim=-1)           # (n, T', B)
+            bones = (((length - lengths) ** 2) * in_take).sum(dim=(1, 2)) * per_mean
+            loss = loss + bone_weight * bones.sum()
+        loss.backward()
+        opt.step()
+        if project:
+            with torch.no_grad():
+                h.clamp_(min=0.0)
+    with torch.no_grad():
+        y = decode(h.detach())
+    return [y[b:b + 1, :, :p.target.shape[1]] for b, p in enumerate(problems)]
 
 
 def refined(x, mask, model: MotionModel, *, tkf_params: dict,
@@ -253,9 +358,9 @@ def kf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3
     ``r`` mm²; see :func:`~.kalman.kf`). ``assist``: keywords of :func:`assisted`. Over runs of
     missing input longer than ``max_gap_s`` [s] the target and the output are NaN
     (:func:`~.kalman.limit_gaps`)."""
-    target = kf(x, fps=fps, q=q, r=r, mask=_mask_or_none(x, mask), rts=rts, max_gap_s=max_gap_s)
-    return limit_gaps(assisted(x, mask, model, target, **assist), valid_samples(x, mask), fps,
-                      max_gap_s)
+    return filter_assisted_many([x], [mask], model, [{"fps": fps, "q": q, "r": r, "rts": rts,
+                                                      "max_gap_s": max_gap_s}],
+                                tobit=False, **_one(assist))[0]
 
 
 def tkf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
@@ -264,10 +369,35 @@ def tkf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S
     """TKF-A: :func:`assisted` toward the Tobit KF of x (adaptive limits by default; see
     :func:`~.kalman.tkf`). ``assist``: keywords of :func:`assisted`. Over runs of missing
     input longer than ``max_gap_s`` [s] the target and the output are NaN."""
-    target = tkf(x, fps=fps, q=q, r=r, adaptive=adaptive, mask=_mask_or_none(x, mask), rts=rts,
-                 max_gap_s=max_gap_s)
-    return limit_gaps(assisted(x, mask, model, target, **assist), valid_samples(x, mask), fps,
-                      max_gap_s)
+    return filter_assisted_many([x], [mask], model, [{"fps": fps, "q": q, "r": r,
+                                                      "adaptive": adaptive, "rts": rts,
+                                                      "max_gap_s": max_gap_s}],
+                                tobit=True, **_one(assist))[0]
+
+
+def filter_assisted_many(xs, masks, model: MotionModel, filters: list[dict], *, tobit: bool,
+                         **assist) -> list:
+    """:func:`kf_a` (``tobit`` False) or :func:`tkf_a` (True) of many sequences, the latent
+    optimisation batched (:func:`assisted_many`; its keywords in ``assist``). ``filters``: per
+    sequence the filter's keywords (``fps`` required; ``q``, ``r``, ``rts``, ``max_gap_s``,
+    and ``adaptive`` for the TKF). Returns a list of (T, J, 3) float64 mm."""
+    targets = []
+    for x, mask, f in zip(xs, masks, filters):
+        kw = {"max_gap_s": DEFAULT_MAX_GAP_S, **f, "mask": _mask_or_none(x, mask)}
+        targets.append(tkf(x, **{"adaptive": True, **kw}) if tobit else kf(x, **kw))
+    outs = assisted_many(xs, masks, model, targets, **assist)
+    return [limit_gaps(out, valid_samples(x, mask), f["fps"],
+                       f.get("max_gap_s", DEFAULT_MAX_GAP_S))
+            for out, x, mask, f in zip(outs, xs, masks, filters)]
+
+
+def _one(assist: dict) -> dict:
+    """:func:`assisted`'s keywords for one sequence → :func:`assisted_many`'s."""
+    assist = dict(assist)
+    for one, many in (("hip_height_mm", "hip_heights_mm"), ("bone_lengths_mm", "bone_lengths_mm")):
+        if one in assist:
+            assist[many] = [assist.pop(one)]
+    return assist
 
 
 def tkf_r(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
@@ -287,19 +417,32 @@ def on_data_joints(method, x, mask, model: MotionModel, joint_names, *targets, *
     pipelines). The phantom is left out of the method, and the output's phantom is what the
     phantom is by definition: the output's root projected to the floor, at the height of the
     input's phantom (its median y). Returns (T, J, 3) float64 mm for the data's J."""
+    first, x_in, mask_in, restore = model_joints(x, mask, model, joint_names)
+    return restore(method(x_in, mask_in, model, *(t[:, first:] for t in targets), **params))
+
+
+def model_joints(x, mask, model: MotionModel, joint_names):
+    """The data's joints as the model's (:func:`on_data_joints`): ``(first, x, mask, restore)``,
+    where ``first`` is the index of the first model joint in the data (1 with a phantom),
+    ``x`` and ``mask`` are the model's joints, and ``restore(out)`` puts a method's (T, J, 3)
+    output back into the data's joints. ValueError for joints of neither layout."""
     names = tuple(joint_names)
     if names == model.skeleton.joint_names:
-        return method(x, mask, model, *targets, **params)
+        return 0, x, mask, lambda out: out
     if names != model.layout.joint_names:
         raise ValueError(f"the data's {len(names)} joints are neither {model.skeleton.name}'s "
                          f"nor its phantom layout's; this autoencoder cannot run on them.")
     x = np.asarray(x, dtype=np.float64)
     valid = valid_samples(x, mask)
-    inner = method(x[:, 1:], valid[:, 1:], model, *(t[:, 1:] for t in targets), **params)
     floor_y = x[:, 0, 1][valid[:, 0]]
-    phantom = inner[:, :1].copy()
-    phantom[..., 1] = np.median(floor_y) if floor_y.size else 0.0
-    return np.concatenate([phantom, inner], axis=1)
+    floor_height_mm = np.median(floor_y) if floor_y.size else 0.0
+
+    def restore(inner):
+        phantom = inner[:, :1].copy()
+        phantom[..., 1] = floor_height_mm
+        return np.concatenate([phantom, inner], axis=1)
+
+    return 1, x[:, 1:], valid[:, 1:], restore
 
 
 def _mask_or_none(x, mask):

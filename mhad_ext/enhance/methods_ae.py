@@ -36,3 +36,30 @@ def tkf_a(x, mask, ctx: MethodContext, **options):
 
 def tkf_r(x, mask, ctx: MethodContext, **options):
     return _run(latent.tkf_r, x, mask, ctx, True, **options)
+
+
+def _assisted_many(xs, masks, ctxs: list[MethodContext], tobit: bool, **options) -> list:
+    """kf_a / tkf_a of many sequences, each sequence with its own filter parameters and the
+    latent optimisation batched per autoencoder (:func:`~.latent.filter_assisted_many`)."""
+    out: list = [None] * len(xs)
+    by_model: dict[int, list[int]] = {}
+    for i, ctx in enumerate(ctxs):
+        by_model.setdefault(id(ctx.models["ae"]), []).append(i)
+    for todo in by_model.values():
+        model = ctxs[todo[0]].models["ae"]
+        parts = [latent.model_joints(xs[i], masks[i], model, ctxs[i].skeleton.joint_names)
+                 for i in todo]
+        inner = latent.filter_assisted_many([p[1] for p in parts], [p[2] for p in parts], model,
+                                            [filter_kw(ctxs[i], tobit) for i in todo],
+                                            tobit=tobit, **options)
+        for i, (_, _, _, restore), y in zip(todo, parts, inner):
+            out[i] = restore(y)
+    return out
+
+
+def kf_a_many(xs, masks, ctxs, **options):
+    return _assisted_many(xs, masks, ctxs, False, **options)
+
+
+def tkf_a_many(xs, masks, ctxs, **options):
+    return _assisted_many(xs, masks, ctxs, True, **options)

@@ -65,21 +65,35 @@ class Method:
     options: dict = field(default_factory=dict)   # keywords fixed for this variant
     torch: bool = False                     # runs only where PyTorch imports
     default: bool = True                    # run when no method list is given
+    many: str | Callable | None = None      # the same on many sequences at once, faster
 
     def resolve(self) -> Callable:
         """The method's function (its module is imported now)."""
-        if callable(self.function):
-            return self.function
-        module, _, attr = self.function.partition(":")
-        return getattr(importlib.import_module(module), attr)
+        return _resolve(self.function)
 
     def run(self, x, mask, ctx: MethodContext):
         """The method's output (T, J, 3) mm on one sequence."""
         return self.resolve()(x, mask, ctx, **self.options)
 
+    def run_many(self, xs, masks, ctxs) -> list:
+        """Its outputs on many sequences: one call of its ``many`` function when it has one
+        (``many(xs, masks, ctxs, **options)``, e.g. one batched latent optimisation for short
+        takes; the same outputs as :meth:`run` on each, tests/test_latent.py), else
+        :meth:`run` on each."""
+        if self.many is None:
+            return [self.run(x, m, c) for x, m, c in zip(xs, masks, ctxs)]
+        return list(_resolve(self.many)(xs, masks, ctxs, **self.options))
+
     def defaults(self) -> dict:
         """Its parameters with their defaults (the shared ones it reads, then its options)."""
         return {**{k: PARAMS[k].default for k in self.params}, **self.options}
+
+
+def _resolve(function: str | Callable) -> Callable:
+    if callable(function):
+        return function
+    module, _, attr = function.partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 _M = "mhad_ext.enhance.methods"
@@ -117,12 +131,13 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            "say where AE-only's root path comes from)", False, needs=("ae",), params=_TKF,
            options={"root_path": "tkf"}, torch=True),
     Method("kf-a", f"{_AE}:kf_a", "KF-assisted autoencoder (latent optimisation)", True,
-           needs=("ae",), params=_KF, torch=True),
+           needs=("ae",), params=_KF, torch=True, many=f"{_AE}:kf_a_many"),
     Method("tkf-a", f"{_AE}:tkf_a", "TKF-assisted autoencoder (the paper's method)", True,
-           needs=("ae",), params=_TKF, torch=True),
+           needs=("ae",), params=_TKF, torch=True, many=f"{_AE}:tkf_a_many"),
     Method("tkf-a-bones", f"{_AE}:tkf_a", "TKF-A with the paper's optional bone-length term "
            "(weight 1, the training skeleton's bone lengths scaled to the subject's hip height)",
-           True, needs=("ae",), params=_TKF, options={"bone_weight": BONE_WEIGHT}, torch=True),
+           True, needs=("ae",), params=_TKF, options={"bone_weight": BONE_WEIGHT}, torch=True,
+           many=f"{_AE}:tkf_a_many"),
     Method("tkf-r", f"{_AE}:tkf_r", "autoencoder, then TKF (for drop-out)", True,
            needs=("ae",), params=_TKF, torch=True),
     Method("tkf-r-keep", f"{_AE}:tkf_r", "TKF-R with the measured samples kept and the "
@@ -215,24 +230,67 @@ def run_methods(x, mask, ctx: MethodContext, names, on_method: Callable | None =
     is neither shown nor counted as coverage. ``extra`` adds methods for this call only (a
     user's own, in the same form); ``on_method(name)`` is called before each method runs.
     """
+    return run_methods_many([x], [mask], [ctx], names, on_method, extra)[0]
+
+
+def run_methods_many(xs, masks, ctxs, names, on_method: Callable | None = None,
+                     extra: dict[str, Method] | None = None) -> list[tuple[dict, dict, dict]]:
+    """:func:`run_methods` on many sequences (one ``MethodContext`` each), method by method, so
+    that a method with a ``many`` function runs once for all of them (:meth:`Method.run_many`).
+    Its time is shared among the sequences in proportion to their frames. When it cannot run
+    on one of them, each sequence is run alone, so that only that one is skipped and says why.
+    Returns one (outputs, seconds, skipped) per sequence."""
     registry = {**METHODS, **(extra or {})}
     check_method_names(names, extra)
-    outputs, seconds, skipped = {}, {}, {}
-    valid = np.asarray(mask, bool) & np.isfinite(np.asarray(x, np.float64)).all(axis=-1)
+    xs = [np.asarray(x, np.float64) for x in xs]
+    results = [({}, {}, {}) for _ in xs]
     for name in names:
         m = registry[name]
-        why = unavailable(m, ctx.models)
-        if why:
-            skipped[name] = why
+        todo = []
+        for i, ctx in enumerate(ctxs):
+            why = unavailable(m, ctx.models)
+            if why:
+                results[i][2][name] = why
+            else:
+                todo.append(i)
+        if not todo:
             continue
         if on_method is not None:
             on_method(name)
+        for i, (out, seconds, why) in _run_method(m, todo, xs, masks, ctxs).items():
+            outputs, times, skipped = results[i]
+            if why is not None:
+                skipped[name] = why
+                continue
+            times[name] = seconds
+            valid = np.asarray(masks[i], bool) & np.isfinite(xs[i]).all(axis=-1)
+            outputs[name] = kalman.limit_gaps(out, valid, ctxs[i].fps,
+                                              ctxs[i].param("max_gap_s"))
+    return results
+
+
+def _run_method(m: Method, todo: list[int], xs, masks, ctxs) -> dict:
+    """{i: (output or None, seconds, why it cannot run or None)} of method ``m`` on sequences
+    ``todo``: together when it has a ``many`` function, else (or when that fails) one by one."""
+    if m.many is not None and len(todo) > 1:
         t0 = time.perf_counter()
         try:
-            out = np.asarray(m.run(np.asarray(x, np.float64), mask, ctx), dtype=np.float64)
+            outs = m.run_many([xs[i] for i in todo], [masks[i] for i in todo],
+                              [ctxs[i] for i in todo])
+        except (ValueError, MhadExtError):
+            pass                                   # one of them cannot run: find which
+        else:
+            seconds = time.perf_counter() - t0
+            frames = sum(len(xs[i]) for i in todo)
+            return {i: (np.asarray(out, dtype=np.float64), seconds * len(xs[i]) / frames, None)
+                    for i, out in zip(todo, outs)}
+    done = {}
+    for i in todo:
+        t0 = time.perf_counter()
+        try:
+            out = np.asarray(m.run(xs[i], masks[i], ctxs[i]), dtype=np.float64)
         except (ValueError, MhadExtError) as e:   # cannot run on this data: say why, go on
-            skipped[name] = f"cannot run on this data: {e}"
+            done[i] = (None, 0.0, f"cannot run on this data: {e}")
             continue
-        seconds[name] = time.perf_counter() - t0
-        outputs[name] = kalman.limit_gaps(out, valid, ctx.fps, ctx.param("max_gap_s"))
-    return outputs, seconds, skipped
+        done[i] = (out, time.perf_counter() - t0, None)
+    return done

@@ -10,7 +10,7 @@ from ..enhance.registry import (
     DEFAULT_METHODS,
     MethodContext,
     needs_of,
-    run_methods,
+    run_methods_many,
 )
 from ..sequence import id_parts
 from ..skeletons import Skeleton
@@ -34,6 +34,25 @@ from .score import (
     method_times,
     score,
 )
+
+CHUNK_FRAMES = 8192
+"""Frames of consecutive sequences whose methods run together (:func:`~mhad_ext.enhance.
+registry.run_methods_many`): enough for the batched latent optimisation of short takes
+(:data:`~mhad_ext.enhance.latent.DEFAULT_BATCH_FRAMES`), few enough for the progress display
+to move every few seconds."""
+
+
+def _chunks(ds, frames: int):
+    """The dataset's sequences in order, in lists of about ``frames`` frames (at least one)."""
+    chunk, n = [], 0
+    for seq in ds:
+        chunk.append(seq)
+        n += seq.n_frames
+        if n >= frames:
+            yield chunk
+            chunk, n = [], 0
+    if chunk:
+        yield chunk
 
 
 def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
@@ -161,30 +180,35 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
     attrs = {}
     with progress_display(total=len(ds), desc="evaluate", unit="sequences",
                           disable=not progress, final_line=True) as bar:
-        for seq in ds:
-            if seq.reference is None:
-                from ..errors import ShardError
+        for chunk in _chunks(ds, CHUNK_FRAMES):
+            for seq in chunk:
+                if seq.reference is None:
+                    from ..errors import ShardError
 
-                raise ShardError(f"sequence {seq.id} has no reference field to evaluate "
-                                 "against", path=path, fix="evaluate a stage that pairs data "
-                                 "with a reference (debias, simulate, or an imported release)")
-            skeleton = skeleton or Skeleton(f"{ds.name}:{seq.n_joints}", seq.joint_names,
-                                            seq.parents)
-            attrs = attrs or seq.attrs
-            ctx = MethodContext(fps=seq.fps, skeleton=skeleton, models=fold_models.get(
+                    raise ShardError(f"sequence {seq.id} has no reference field to evaluate "
+                                     "against", path=path, fix="evaluate a stage that pairs "
+                                     "data with a reference (debias, simulate, or an imported "
+                                     "release)")
+            skeleton = skeleton or Skeleton(f"{ds.name}:{chunk[0].n_joints}",
+                                            chunk[0].joint_names, chunk[0].parents)
+            attrs = attrs or chunk[0].attrs
+            ctxs = [MethodContext(fps=seq.fps, skeleton=skeleton, models=fold_models.get(
                 seq.subject, models), camera_centre_mm=camera_centre_of(seq),
                 params={**filter_params_for(seq.attrs, params),
                         **{k: v for k, v in tuned.get(seq.subject, {}).items()
-                           if k in ("q", "r", "tkf_c")}})
-            outputs, seconds, skip = run_methods(
-                seq.positions, seq.mask, ctx, methods, extra=extra_methods,
-                on_method=lambda name, sid=seq.id: bar.set_postfix_str(f"{sid}: {name}"))
-            skipped.update(skip)
-            items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,
-                                seq.reference_positions.astype(np.float64), seq.reference_mask,
-                                outputs, seconds))
-            subjects.append(seq.subject)
-            bar.update(1)
+                           if k in ("q", "r", "tkf_c")}}) for seq in chunk]
+            label = chunk[0].id if len(chunk) == 1 else f"{chunk[0].id}…{chunk[-1].id}"
+            runs = run_methods_many(
+                [seq.positions for seq in chunk], [seq.mask for seq in chunk], ctxs, methods,
+                extra=extra_methods,
+                on_method=lambda name, label=label: bar.set_postfix_str(f"{label}: {name}"))
+            for seq, (outputs, seconds, skip) in zip(chunk, runs):
+                skipped.update(skip)
+                items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64),
+                                    seq.mask, seq.reference_positions.astype(np.float64),
+                                    seq.reference_mask, outputs, seconds))
+                subjects.append(seq.subject)
+            bar.update(len(chunk))
     times = method_times(items)
     drop_partial(items, skipped)
     if paper_protocol:
