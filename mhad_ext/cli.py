@@ -12,6 +12,7 @@
     mhad_ext import-published ROOT --out DIR [--facing front|rear|both] [--workers N]
     mhad_ext compare A [B] [--field-b reference]
     mhad_ext evaluate PATH [--methods raw,kf,...] [--model AE.pt] [--cross-subject] [--out DIR]
+                      [--workers N]
     mhad_ext train-ae --train PATH... --skeleton mhad16|cmu21 --out model.pt   (needs PyTorch)
     mhad_ext export PATH --format trc|c3d|csv|parquet|npz [--field NAME ...] --out DIR
     mhad_ext view PATH SEQUENCE [--fields a,b] [--overlay] [--frames A:B] --out x.mp4|x.gif
@@ -150,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "run of missing input (seconds) a method's output may bridge; over a longer "
                    "one the output is missing (default 0.5; inf bridges every gap)")
     e.add_argument("--out", help="report folder (default: PATH/evaluation)")
+    e.add_argument("--workers", type=int, default=1, help="processes running the methods, "
+                   "one PyTorch thread each (default 1; e.g. 2 on 2 cores)")
 
     n = sub.add_parser("enhance", help="run one method on every sequence of a dataset and "
                        "write the result as a dataset of its own (resumable, like a build)")
@@ -638,6 +641,9 @@ def cmd_evaluate(args) -> int:
     if args.max_gap_s is not None and not args.max_gap_s >= 0:
         raise ConfigError(f"--max-gap-s must be a number of seconds ≥ 0, got {args.max_gap_s:g}",
                           fix="e.g. --max-gap-s 0.5 (inf bridges every gap)")
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be a positive integer, got {args.workers}",
+                          fix="e.g. --workers 2 (two processes)")
 
     methods = method_names(args.methods) if args.methods else list(DEFAULT_METHODS)
     try:
@@ -681,7 +687,8 @@ def cmd_evaluate(args) -> int:
     r = evaluate_dataset(args.path, stage=args.stage, methods=methods, models=models,
                          out_dir=args.out, cross_subject=args.cross_subject,
                          ae_training=ae_training, params=params, progress=True,
-                         tune_filters=args.tune_filters, paper_protocol=args.paper_protocol)
+                         tune_filters=args.tune_filters, paper_protocol=args.paper_protocol,
+                         workers=args.workers)
     for name, why in r["skipped"].items():
         print(f"skipped {name}: {why}")
     return 0

@@ -401,3 +401,28 @@ def test_registered_as_evaluation_methods(name, method):
     np.testing.assert_array_equal(out, expected)
     default, _ = method(z, mask, MHAD16.parents, FPS)
     assert np.abs(default - expected).max() > 1.0
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_the_batched_method_equals_one_call_per_sequence(name, monkeypatch):
+    """The evaluation runs the EKF / UKF of many sequences of different lengths in one call,
+    padded at the end with missing frames (issue 14): each output equals that sequence's own
+    call within 1e-6 mm, here with 2 groups of parameters (another r) and 3 length batches."""
+    from mhad_ext.enhance import methods
+
+    monkeypatch.setattr(methods, "ARTICULATED_BATCH_FRAMES", 200)
+    m = evaluation.METHODS[name]
+    xs, masks, ctxs = [], [], []
+    for k, n in enumerate((40, 61, 75, 90, 120)):
+        z = noisy(swinging_skeleton(MHAD16.parents, n, seed=30 + k), 40.0, seed=40 + k)
+        mask = np.random.default_rng(50 + k).random((n, 16)) > 0.1
+        xs.append(z)
+        masks.append(mask)
+        ctxs.append(evaluation.MethodContext(fps=FPS, skeleton=MHAD16,
+                                             params={"r": 900.0 if k % 2 else 2500.0}))
+    many = m.run_many(xs, masks, ctxs)
+    for x, mask, ctx, out in zip(xs, masks, ctxs, many):
+        alone = m.run(x, mask, ctx)
+        assert out.shape == alone.shape == x.shape
+        np.testing.assert_allclose(out, alone, rtol=0, atol=1e-6)
+        assert np.isfinite(out).any()

@@ -500,3 +500,30 @@ def test_a_method_with_a_many_function_runs_once_for_many_sequences(tmp_path):
     r = evaluate_dataset(ds, methods=("raw", "test-gain"), out_dir=tmp_path / "rep",
                          log=lambda *a: None, extra_methods={"test-gain": m})
     assert calls == [3] and r["results"]["test-gain"]["coverage"] == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_report_as_one_process(tmp_path, monkeypatch):
+    """`evaluate --workers 2` runs the chunks in two spawned processes: every output, hence
+    every score, is the one of the serial run (these methods are numpy only, so exactly); a
+    method that cannot be sent to a worker is refused by name before anything runs."""
+    import mhad_ext.evaluation.run as run
+    from mhad_ext.errors import ConfigError
+    from mhad_ext.evaluation import Method
+
+    monkeypatch.setattr(run, "CHUNK_FRAMES", 200)          # 4 chunks of 2 sequences
+    ds = noisy_dataset(tmp_path / "v", n=8, frames=100)
+    methods = ("raw", "kf", "tkf-rts", "ekf", "ukf")
+    one = evaluate_dataset(ds, methods=methods, out_dir=tmp_path / "one", log=lambda *a: None)
+    assert main(["evaluate", str(ds), "--methods", ",".join(methods), "--workers", "2",
+                 "--out", str(tmp_path / "two")]) == 0
+    two = json.loads((tmp_path / "two" / "report.json").read_text())
+    for m in methods:
+        for key in ("mpjpe_mm", "rmse_coord_mm", "coverage", "bone_error_mm"):
+            assert two["methods"][m][key] == one["results"][m][key], (m, key)
+    assert main(["evaluate", str(ds), "--workers", "0", "--out", str(tmp_path / "z")]) == 2
+    local = Method("test-local", lambda x, mask, ctx: x, "the input", in_paper=False)
+    with pytest.raises(ConfigError, match="cannot be sent to worker processes"):
+        evaluate_dataset(ds, methods=("raw", "test-local"), out_dir=tmp_path / "three",
+                         extra_methods={"test-local": local}, workers=2, log=lambda *a: None)
+    assert not (tmp_path / "three").exists()

@@ -278,3 +278,31 @@ def test_assisted_many_checks_its_lists(model, takes):
     xs, masks = takes
     with pytest.raises(ValueError, match="2 inputs, 1 masks and 2 targets"):
         assisted_many(xs[:2], masks[:1], model, xs[:2])
+
+
+def test_the_hip_height_is_measured_once_per_sequence_for_every_method(model, motion,
+                                                                       monkeypatch):
+    """ae, ae-tkf-root, tkf-r and tkf-r-keep scale the subject by the hip height of the
+    smoothed input: it is computed once per sequence (issue 14), with the same outputs as
+    each method measuring it itself, and again for another input given the same context."""
+    from mhad_ext.enhance import latent
+    from mhad_ext.enhance.registry import MethodContext, run_methods
+
+    _, noisy = motion
+    calls = []
+    measure = latent.robust_hip_height_mm
+    monkeypatch.setattr(latent, "robust_hip_height_mm",
+                        lambda *a, **k: calls.append(1) or measure(*a, **k))
+    ctx = MethodContext(fps=FPS, skeleton=MHAD16, models={"ae": model})
+    names = ["ae", "ae-tkf-root", "tkf-r", "tkf-r-keep"]
+    out, _, skipped = run_methods(noisy, np.ones(noisy.shape[:2], bool), ctx, names)
+    assert not skipped and len(calls) == 1
+    hip = {"fps": FPS, "q": ctx.param("q"), "r": ctx.param("r")}
+    np.testing.assert_array_equal(out["ae"], ae_only(noisy, None, model, hip_filter=hip))
+    np.testing.assert_array_equal(out["tkf-r"], tkf_r(noisy, None, model, fps=FPS,
+                                                      q=hip["q"], r=hip["r"]))
+    other = noisy[::-1].copy()
+    calls.clear()
+    out2, _, _ = run_methods(other, np.ones(noisy.shape[:2], bool), ctx, ["ae"])
+    assert len(calls) == 1
+    np.testing.assert_array_equal(out2["ae"], ae_only(other, None, model, hip_filter=hip))

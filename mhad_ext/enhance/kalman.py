@@ -603,21 +603,34 @@ class _Measurements:
 
 
 def _rts_positions(history, fps, q):
-    """Rauch–Tung–Striebel backward pass over the posteriors ``history`` (T, 5, C); positions."""
-    A, Q = constant_velocity_model(fps, q)
-    x = np.ascontiguousarray(history[:, :2].transpose(0, 2, 1))          # (T, C, 2)
-    P = np.empty(x.shape + (2,))                                          # (T, C, 2, 2)
-    P[..., 0, 0], P[..., 0, 1] = history[:, 2], history[:, 3]
-    P[..., 1, 0], P[..., 1, 1] = history[:, 3], history[:, 4]
-    xs, Ps = x[-1].copy(), P[-1].copy()                                   # smoothed at T − 1
+    """Rauch–Tung–Striebel backward pass over the posteriors ``history`` (T, 5, C); positions.
+
+    The smoother gain C_k = P_k Aᵀ (P⁻_{k+1})⁻¹ depends on the filtered covariances only, so it
+    is computed for every frame at once, written out for the 2 × 2 case like :func:`_predict`;
+    the backward loop then only carries the smoothed state x̂ˢ_k = x̂_k + C_k (x̂ˢ_{k+1} −
+    A x̂_k). The smoothed covariance is not needed for the positions and is not computed."""
+    _, Q = constant_velocity_model(fps, q)
+    dt = 1.0 / fps
+    p, v, ppp, ppv, pvv = (history[:-1, i] for i in range(5))            # (T − 1, C) each
+    # P⁻_{k+1} = A P_k Aᵀ + Q and P_k Aᵀ, for every k < T − 1
+    m00 = ppp + 2.0 * dt * ppv + dt * dt * pvv + Q[0, 0]
+    m01 = ppv + dt * pvv + Q[0, 1]
+    m11 = pvv + Q[1, 1]
+    det = m00 * m11 - m01 * m01
+    pa00, pa10 = ppp + dt * ppv, ppv + dt * pvv                          # (P Aᵀ)[:, 0]
+    c00 = (pa00 * m11 - ppv * m01) / det                                 # (P Aᵀ)[:, 1] = ppv, pvv
+    c01 = (ppv * m00 - pa00 * m01) / det
+    c10 = (pa10 * m11 - pvv * m01) / det
+    c11 = (pvv * m00 - pa10 * m01) / det
+    pred_p = p + dt * v                                                   # A x̂_k
     out = np.empty(history[:, 0].shape)
-    out[-1] = xs[:, 0]
-    for k in range(x.shape[0] - 2, -1, -1):
-        P_pred = A @ P[k] @ A.T + Q                                       # P⁻_{k+1}
-        C = P[k] @ A.T @ np.linalg.inv(P_pred)                            # smoother gain
-        xs = x[k] + (C @ (xs - x[k] @ A.T)[..., None])[..., 0]            # x̂ˢ_k
-        Ps = P[k] + C @ (Ps - P_pred) @ C.swapaxes(-1, -2)                # Pˢ_k
-        out[k] = xs[:, 0]
+    ps, vs = history[-1, 0].copy(), history[-1, 1].copy()                 # smoothed at T − 1
+    out[-1] = ps
+    for k in range(len(p) - 1, -1, -1):
+        e_p, e_v = ps - pred_p[k], vs - v[k]
+        ps = p[k] + c00[k] * e_p + c01[k] * e_v
+        vs = v[k] + c10[k] * e_p + c11[k] * e_v
+        out[k] = ps
     return out
 
 

@@ -81,6 +81,7 @@ from .kalman import (
     limit_gaps,
     tkf,
 )
+from .registry import length_batches
 
 DEFAULT_ITERATIONS = 50
 """Adam steps on the hidden units in :func:`assisted` (see the module docstring)."""
@@ -209,7 +210,7 @@ def assisted_many(xs, masks, model: MotionModel, targets, *,
         problems = [_latent_problem(xs[i], masks[i], model, targets[i], hips[i], lengths[i],
                                     bone_weight > 0) for i in range(n)]
         out: list = [None] * n
-        for batch in _batches([p.target.shape[1] for p in problems], batch_frames):
+        for batch in length_batches([p.target.shape[1] for p in problems], batch_frames):
             ys = _optimise([problems[i] for i in batch], model, int(iterations), lr,
                            bone_weight, project)
             for i, y in zip(batch, ys):
@@ -263,19 +264,6 @@ def _latent_problem(x, mask, model: MotionModel, target, hip_height_mm, bone_len
         code = model.network.encode(x_in.to(dtype))[0]
     return _Latent(code, t_in[0].to(dtype), torch.from_numpy(weight).to(dtype),
                    to_mm2 / max(float(weight.sum()), 1.0), frame, lengths)
-
-
-def _batches(lengths, batch_frames: int) -> list[list[int]]:
-    """Indices grouped by length (shortest first), each group's count × its longest length ≤
-    ``batch_frames`` (a longer sequence is a group of its own)."""
-    order = sorted(range(len(lengths)), key=lambda i: lengths[i])
-    groups: list[list[int]] = []
-    for i in order:
-        if groups and (len(groups[-1]) + 1) * lengths[i] <= batch_frames:
-            groups[-1].append(i)
-        else:
-            groups.append([i])
-    return groups
 
 
 def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: float,

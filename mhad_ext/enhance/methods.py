@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import articulated, kalman
-from .registry import MethodContext, filter_kw
+from .registry import MethodContext, filter_kw, length_batches
 
 
 def raw(x, mask, ctx: MethodContext):
@@ -32,8 +32,47 @@ def tkf_rts(x, mask, ctx: MethodContext):
 
 
 def _articulated(fn, x, mask, ctx: MethodContext):
-    kw = filter_kw(ctx, False)          # the root's KF and every joint's r are the kf's
-    return fn(x, mask, ctx.skeleton.parents, ctx.fps, r_mm2=kw["r"], root_q_mm2_s3=kw["q"])[0]
+    return _articulated_many(fn, [x], [mask], [ctx])[0]
+
+
+ARTICULATED_BATCH_FRAMES = 8192
+"""Padded frames that :func:`_articulated_many` filters in one vectorised call (its per-frame
+Python loop then serves many sequences at once: bench/bench_articulated.py)."""
+
+
+def _articulated_many(fn, xs, masks, ctxs) -> list:
+    """The EKF / UKF of many sequences, those of equal frame rate, parameters and skeleton in
+    vectorised calls over groups of similar length, each padded at its end with missing frames.
+    The filters are causal (no smoother), so the padding after a sequence changes nothing of
+    its estimates, nor its median bone lengths or bone frames (from its valid samples only):
+    the results equal one call per sequence (tests/test_articulated.py)."""
+    out: list = [None] * len(xs)
+    groups: dict = {}
+    for i, ctx in enumerate(ctxs):
+        kw = filter_kw(ctx, False)      # the root's KF and every joint's r are the kf's
+        key = (ctx.fps, kw["r"], kw["q"], tuple(ctx.skeleton.parents))
+        groups.setdefault(key, []).append(i)
+    for (fps, r, q, parents), todo in groups.items():
+        for batch in length_batches([len(xs[i]) for i in todo], ARTICULATED_BATCH_FRAMES):
+            idx = [todo[b] for b in batch]
+            n = max(len(xs[i]) for i in idx)
+            z = np.full((n, len(idx)) + np.shape(xs[idx[0]])[1:], np.nan)
+            valid = np.zeros(z.shape[:-1], bool)
+            for s, i in enumerate(idx):
+                z[:len(xs[i]), s] = xs[i]
+                valid[:len(xs[i]), s] = True if masks[i] is None else masks[i]
+            est = fn(z, valid, parents, fps, r_mm2=r, root_q_mm2_s3=q)[0]
+            for s, i in enumerate(idx):
+                out[i] = est[:len(xs[i]), s]
+    return out
+
+
+def ekf_many(xs, masks, ctxs):
+    return _articulated_many(articulated.ekf, xs, masks, ctxs)
+
+
+def ukf_many(xs, masks, ctxs):
+    return _articulated_many(articulated.ukf, xs, masks, ctxs)
 
 
 def ekf(x, mask, ctx: MethodContext):

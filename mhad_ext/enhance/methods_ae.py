@@ -14,16 +14,30 @@ def _run(fn, x, mask, ctx: MethodContext, tobit: bool | None, **options):
                                  **kw, **options)
 
 
+def hip_height_mm(x, mask, ctx: MethodContext) -> float:
+    """The subject's hip height [mm] for the autoencoder (:func:`~.latent.robust_hip_height_mm`
+    on the KF + RTS smoothed input, the KF's parameters), once per sequence for every method
+    that needs it (ae, ae-tkf-root, tkf-r, tkf-r-keep: :meth:`MethodContext.once`)."""
+    model = ctx.models["ae"]
+    kw = filter_kw(ctx, False)
+
+    def compute():
+        _, x_in, mask_in, _ = latent.model_joints(x, mask, model, ctx.skeleton.joint_names)
+        return latent.robust_hip_height_mm(x_in, mask_in, model, **kw)
+
+    return ctx.once("hip_height_mm", x, mask, compute, id(model), kw["fps"], kw["q"], kw["r"])
+
+
 def ae(x, mask, ctx: MethodContext, root_path: str = "input", **options):
     """AE only, the subject's hip height measured on the KF + RTS smoothed input
-    (:func:`~.latent.robust_hip_height_mm`); ``root_path="tkf"``: the horizontal root path from
-    the TKF of the input (the filter of the ``tkf`` method) instead of the raw input's
+    (:func:`hip_height_mm`); ``root_path="tkf"``: the horizontal root path from the TKF of the
+    input (the filter of the ``tkf`` method) instead of the raw input's
     (:func:`~.latent.ae_only`)."""
-    hip = filter_kw(ctx, False)          # the hip height from the smoothed input
+    hip = hip_height_mm(x, mask, ctx)
     if root_path == "input":
-        return _run(latent.ae_only, x, mask, ctx, None, hip_filter=hip, **options)
+        return _run(latent.ae_only, x, mask, ctx, None, hip_height_mm=hip, **options)
     return _run(latent.ae_only, x, mask, ctx, None, root_path=root_path,
-                root_filter=filter_kw(ctx, True), hip_filter=hip, **options)
+                root_filter=filter_kw(ctx, True), hip_height_mm=hip, **options)
 
 
 def kf_a(x, mask, ctx: MethodContext, **options):
@@ -35,7 +49,8 @@ def tkf_a(x, mask, ctx: MethodContext, **options):
 
 
 def tkf_r(x, mask, ctx: MethodContext, **options):
-    return _run(latent.tkf_r, x, mask, ctx, True, **options)
+    return _run(latent.tkf_r, x, mask, ctx, True, hip_height_mm=hip_height_mm(x, mask, ctx),
+                **options)
 
 
 def _assisted_many(xs, masks, ctxs: list[MethodContext], tobit: bool, **options) -> list:

@@ -120,9 +120,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            params=_TKF, options={"centred": True}, default=False),
     Method("tkf-rts", f"{_M}:tkf_rts", "Tobit KF + RTS smoother", False, params=_TKF),
     Method("ekf", f"{_M}:ekf", "EKF on bone angles (the paper's Table 1; our reading of "
-           "Loumponias et al.)", True, params=("q", "r")),
+           "Loumponias et al.)", True, params=("q", "r"), many=f"{_M}:ekf_many"),
     Method("ukf", f"{_M}:ukf", "UKF on bone angles (the paper's Table 1; our reading of "
-           "Loumponias et al.)", True, params=("q", "r")),
+           "Loumponias et al.)", True, params=("q", "r"), many=f"{_M}:ukf_many"),
     Method("ae", f"{_AE}:ae", "Holden's convolutional autoencoder alone; the horizontal root "
            "path it does not model is the raw input's, so its output carries the root's noise",
            True, needs=("ae",), torch=True),
@@ -171,10 +171,24 @@ class MethodContext:
     models: dict = field(default_factory=dict)
     camera_centre_mm: np.ndarray | None = None
     params: dict = field(default_factory=dict)
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def param(self, key: str):
         """``params[key]``, else its registry default."""
         return self.params.get(key, PARAMS[key].default)
+
+    def once(self, what: str, x, mask, compute: Callable, *key):
+        """``compute()``, computed once for this input (its values and mask) and ``key``, e.g.
+        a quantity several methods derive from the same sequence with the same parameters."""
+        import hashlib
+
+        digest = hashlib.blake2b(np.ascontiguousarray(x).tobytes(), digest_size=16)
+        if mask is not None:
+            digest.update(np.ascontiguousarray(mask).tobytes())
+        k = (what, digest.hexdigest(), np.shape(x), *key)
+        if k not in self.cache:
+            self.cache[k] = compute()
+        return self.cache[k]
 
 
 def filter_kw(ctx: MethodContext, tobit: bool, c: float | None = None,
@@ -267,6 +281,20 @@ def run_methods_many(xs, masks, ctxs, names, on_method: Callable | None = None,
             outputs[name] = kalman.limit_gaps(out, valid, ctxs[i].fps,
                                               ctxs[i].param("max_gap_s"))
     return results
+
+
+def length_batches(lengths, batch_frames: int) -> list[list[int]]:
+    """Indices of sequences of these lengths grouped for a batched ``many`` function: by
+    length (shortest first), each group's count × its longest length ≤ ``batch_frames``, so
+    that little of a padded batch is padding (a longer sequence is a group of its own)."""
+    order = sorted(range(len(lengths)), key=lambda i: lengths[i])
+    groups: list[list[int]] = []
+    for i in order:
+        if groups and (len(groups[-1]) + 1) * lengths[i] <= batch_frames:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
 
 
 def _run_method(m: Method, todo: list[int], xs, masks, ctxs) -> dict:

@@ -1,6 +1,7 @@
 """`mhad_ext evaluate`: every method on every sequence of a dataset, scored and reported."""
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -42,10 +43,17 @@ registry.run_methods_many`): enough for the batched latent optimisation of short
 to move every few seconds."""
 
 
-def _chunks(ds, frames: int):
-    """The dataset's sequences in order, in lists of about ``frames`` frames (at least one)."""
+def _chunks(ds, frames: int, path):
+    """The dataset's sequences in order, in lists of about ``frames`` frames (at least one);
+    a ShardError for a sequence without a reference."""
     chunk, n = [], 0
     for seq in ds:
+        if seq.reference is None:
+            from ..errors import ShardError
+
+            raise ShardError(f"sequence {seq.id} has no reference field to evaluate against",
+                             path=path, fix="evaluate a stage that pairs data with a reference "
+                             "(debias, simulate, or an imported release)")
         chunk.append(seq)
         n += seq.n_frames
         if n >= frames:
@@ -55,10 +63,73 @@ def _chunks(ds, frames: int):
         yield chunk
 
 
+def _run_chunk(xs, masks, specs, skeleton, model_sets, methods, extra, on_method=None):
+    """:func:`~mhad_ext.enhance.registry.run_methods_many` on one chunk, each sequence's
+    context made from its ``spec`` (frame rate, which models, camera centre, parameters)."""
+    ctxs = [MethodContext(fps=sp["fps"], skeleton=skeleton, models=model_sets[sp["models"]],
+                          camera_centre_mm=sp["camera_centre_mm"], params=sp["params"])
+            for sp in specs]
+    return run_methods_many(xs, masks, ctxs, methods, on_method=on_method, extra=extra)
+
+
+_WORKER: dict = {}
+"""A worker process's share of the evaluation (:func:`_start_worker`)."""
+
+
+def _start_worker(skeleton, model_sets, methods, extra) -> None:
+    """Each worker process gets the models once, and one PyTorch thread: the workers share
+    the cores, each of them with its own chunk."""
+    try:
+        import torch
+    except ImportError:
+        pass
+    else:
+        torch.set_num_threads(1)
+    _WORKER.update(skeleton=skeleton, model_sets=model_sets, methods=methods, extra=extra)
+
+
+def _worker_chunk(xs, masks, specs):
+    w = _WORKER
+    return _run_chunk(xs, masks, specs, w["skeleton"], w["model_sets"], w["methods"], w["extra"])
+
+
+def _in_workers(chunks, spec, skeleton, model_sets, methods, extra, workers: int, bar):
+    """(chunk, runs) of every chunk, run in ``workers`` processes (spawned, like the build's
+    process executor), in the order of the chunks."""
+    import multiprocessing
+    import pickle
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from ..errors import ConfigError
+
+    try:
+        pickle.dumps(extra)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise ConfigError(f"extra_methods cannot be sent to worker processes ({e})",
+                          fix="define their functions at module level (not lambdas or local "
+                          "functions), or evaluate with workers=1") from None
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_worker,
+                             initargs=(skeleton, model_sets, methods, extra)) as pool:
+        kept, futures = [], {}
+        for c in chunks:
+            futures[pool.submit(_worker_chunk, [s.positions for s in c], [s.mask for s in c],
+                                [spec(s) for s in c])] = len(kept)
+            kept.append(c)
+        bar.set_postfix_str(f"{len(kept)} chunks of about {CHUNK_FRAMES:,} frames, "
+                            f"{workers} workers")
+        runs = {}
+        for f in as_completed(futures):
+            runs[futures[f]] = f.result()
+            bar.update(len(kept[futures[f]]))
+    return [(c, runs[i]) for i, c in enumerate(kept)]
+
+
 def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
                      out_dir=None, params=None, cross_subject=False, ae_training=None,
                      log=print, progress: bool = False, extra_methods=None,
-                     tune_filters: bool = False, paper_protocol: bool = False) -> dict:
+                     tune_filters: bool = False, paper_protocol: bool = False,
+                     workers: int = 1) -> dict:
     """Run ``methods`` on every sequence of the dataset at ``path`` and write the report.
 
     ``params``: the methods' parameters (:func:`filter_kw`: ``q``, ``r``, ``tkf_c``,
@@ -90,6 +161,10 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
     ``paper_protocol``: also score every method with the paper's bias removal applied after
     recovery (:func:`~.score.add_paper_protocol`; it uses the reference, so these rows are
     labelled "(paper protocol)" and are not a method a user without mocap can run).
+
+    ``workers``: processes that run the methods (chunks of :data:`CHUNK_FRAMES` frames each,
+    one PyTorch thread per process; the outputs are the same as with 1, where PyTorch uses its
+    default threads). ``extra_methods`` must then be picklable (module-level functions).
 
     Returns {"results", "skipped", "out_dir", "condition", "per_subject", "fold_models"}.
     """
@@ -176,39 +251,48 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
     from ..progress import progress as progress_display
 
     items, subjects, skipped = [], [], {}
-    skeleton = None
-    attrs = {}
+    model_sets = {None: models, **fold_models}
+    chunks = _chunks(ds, CHUNK_FRAMES, path)
+    first = next(chunks, None)
+    if first is None:
+        from ..errors import ShardError
+
+        raise ShardError("the dataset has no sequence to evaluate", path=path,
+                         fix="build or import some sequences first")
+    skeleton = Skeleton(f"{ds.name}:{first[0].n_joints}", first[0].joint_names, first[0].parents)
+    attrs = first[0].attrs
+
+    def spec(seq) -> dict:
+        """What a worker needs besides the arrays to make the sequence's MethodContext."""
+        return {"fps": seq.fps, "models": seq.subject if seq.subject in fold_models else None,
+                "camera_centre_mm": camera_centre_of(seq),
+                "params": {**filter_params_for(seq.attrs, params),
+                           **{k: v for k, v in tuned.get(seq.subject, {}).items()
+                              if k in ("q", "r", "tkf_c")}}}
+
+    def done(chunk, runs):
+        for seq, (outputs, seconds, skip) in zip(chunk, runs):
+            skipped.update(skip)
+            items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64), seq.mask,
+                                seq.reference_positions.astype(np.float64), seq.reference_mask,
+                                outputs, seconds))
+            subjects.append(seq.subject)
+
     with progress_display(total=len(ds), desc="evaluate", unit="sequences",
                           disable=not progress, final_line=True) as bar:
-        for chunk in _chunks(ds, CHUNK_FRAMES):
-            for seq in chunk:
-                if seq.reference is None:
-                    from ..errors import ShardError
-
-                    raise ShardError(f"sequence {seq.id} has no reference field to evaluate "
-                                     "against", path=path, fix="evaluate a stage that pairs "
-                                     "data with a reference (debias, simulate, or an imported "
-                                     "release)")
-            skeleton = skeleton or Skeleton(f"{ds.name}:{chunk[0].n_joints}",
-                                            chunk[0].joint_names, chunk[0].parents)
-            attrs = attrs or chunk[0].attrs
-            ctxs = [MethodContext(fps=seq.fps, skeleton=skeleton, models=fold_models.get(
-                seq.subject, models), camera_centre_mm=camera_centre_of(seq),
-                params={**filter_params_for(seq.attrs, params),
-                        **{k: v for k, v in tuned.get(seq.subject, {}).items()
-                           if k in ("q", "r", "tkf_c")}}) for seq in chunk]
-            label = chunk[0].id if len(chunk) == 1 else f"{chunk[0].id}…{chunk[-1].id}"
-            runs = run_methods_many(
-                [seq.positions for seq in chunk], [seq.mask for seq in chunk], ctxs, methods,
-                extra=extra_methods,
-                on_method=lambda name, label=label: bar.set_postfix_str(f"{label}: {name}"))
-            for seq, (outputs, seconds, skip) in zip(chunk, runs):
-                skipped.update(skip)
-                items.append(Scored(seq.id, seq.fps, seq.positions.astype(np.float64),
-                                    seq.mask, seq.reference_positions.astype(np.float64),
-                                    seq.reference_mask, outputs, seconds))
-                subjects.append(seq.subject)
-            bar.update(len(chunk))
+        all_chunks = itertools.chain([first], chunks)
+        if workers > 1:
+            for chunk, runs in _in_workers(all_chunks, spec, skeleton, model_sets, methods,
+                                           extra_methods, workers, bar):
+                done(chunk, runs)
+        else:
+            for chunk in all_chunks:
+                label = chunk[0].id if len(chunk) == 1 else f"{chunk[0].id}…{chunk[-1].id}"
+                done(chunk, _run_chunk(
+                    [s.positions for s in chunk], [s.mask for s in chunk],
+                    [spec(s) for s in chunk], skeleton, model_sets, methods, extra_methods,
+                    on_method=lambda name, label=label: bar.set_postfix_str(f"{label}: {name}")))
+                bar.update(len(chunk))
     times = method_times(items)
     drop_partial(items, skipped)
     if paper_protocol:
