@@ -293,13 +293,20 @@ def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: 
 
     bone_term = bone_weight > 0
     if bone_term:
-        child, parent = (torch.tensor(v) + 1 for v in zip(*model.skeleton.bones()))  # +phantom
-        lengths = torch.stack([p.bone_lengths_mm for p in problems]).to(dtype)[:, None, :]
-        mean = torch.from_numpy(model.mean).to(dtype)[None, :, None]
-        scale = torch.tensor([p.frame.scale for p in problems], dtype=dtype)
+        # bone vectors straight from the channels (joint-major, phantom first): a dense
+        # (3·bones × C) difference matrix, whose gradient is one matmul (indexing's is slow)
+        bones_of = model.skeleton.bones()
+        diff = torch.zeros(3 * len(bones_of), net.n_channels, dtype=dtype)
+        for b, (c, pa) in enumerate(bones_of):
+            for axis in range(3):
+                diff[3 * b + axis, 3 * (c + 1) + axis] = 1.0
+                diff[3 * b + axis, 3 * (pa + 1) + axis] = -1.0
+        diff_mean = diff @ torch.from_numpy(model.mean).to(dtype)[:, None]      # (3B, 1) mm
+        lengths = torch.stack([p.bone_lengths_mm for p in problems]).to(dtype)[:, :, None]
+        scale = torch.tensor([p.frame.scale for p in problems], dtype=dtype)[:, None, None]
         frames = torch.tensor([p.frame.n_frames for p in problems])
-        in_take = (torch.arange(width)[None, :] < frames[:, None]).to(dtype)[..., None]
-        per_mean = 1.0 / (frames.to(dtype) * len(child))          # the mean over (T, bones)
+        in_take = (torch.arange(width)[None, :] < frames[:, None]).to(dtype)[:, None, :]
+        per_mean = 1.0 / (frames.to(dtype) * len(bones_of))      # the mean over (T, bones)
     h.requires_grad_(True)
     opt = torch.optim.Adam([h], lr=lr)
     for _ in range(iterations):
@@ -307,9 +314,8 @@ def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: 
         y = decode(h)
         loss = ((((y - target) ** 2) * weight).sum(dim=(1, 2)) * to_mean).sum()
         if bone_term:
-            p = (y * model.std_mm + mean) / scale[:, None, None]               # (n, C, T') mm
-            p = p.transpose(1, 2).reshape(n, width, -1, 3)
-            length = (p[:, :, child] - p[:, :, parent]).norm(dim=-1)           # (n, T', B)
+            vec = (model.std_mm * (diff @ y) + diff_mean) / scale              # (n, 3B, T') mm
+            length = vec.reshape(n, -1, 3, width).norm(dim=2)                  # (n, B, T')
             bones = (((length - lengths) ** 2) * in_take).sum(dim=(1, 2)) * per_mean
             loss = loss + bone_weight * bones.sum()
         loss.backward()
