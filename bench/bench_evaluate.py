@@ -20,7 +20,9 @@ child process, as a user types it (``mhad_ext.cli.main``), and records its wall 
 (user + system, the process and its threads), its peak RSS (VmHWM), and the per-method time
 table the command prints (the same figures as report.json's ``runtime``):
 
-- ``evaluate``: this code;
+- ``evaluate``: this code, one process (PyTorch with its default threads);
+- ``evaluate_workers_2``: the same with ``--workers 2`` (two processes, one PyTorch thread
+  each; the peak RSS of each worker is recorded too);
 - ``baseline`` (with ``--baseline-src``, the source tree of an older mhad_ext, e.g.
   ``git archive`` of a commit): the same command on that code, in the same run.
 
@@ -74,24 +76,65 @@ def prepare(release: Path, work: Path, n_sequences: int, ae_epochs: int,
 
 
 def child(argv: list[str]) -> dict:
-    """Run ``mhad_ext`` with ``argv`` here; its times, peak RSS and method table."""
+    """Run ``mhad_ext`` with ``argv`` here; its times, peak RSS (and its worker processes')
+    and method table."""
     import contextlib
     import io
+    import threading
 
     from mhad_ext.cli import main
 
     rss_before = rss_mb()
+    workers_peak: dict[int, float] = {}
+    stop = threading.Event()
+
+    def watch():                     # the workers' VmHWM, read while they live
+        while not stop.wait(0.5):
+            for pid in _descendants(os.getpid()):
+                workers_peak[pid] = max(workers_peak.get(pid, 0.0), _vm_hwm_mb(pid))
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
     log = io.StringIO()
     t0, c0 = time.perf_counter(), os.times()
     with contextlib.redirect_stdout(log):
         rc = main(argv)
     wall, c1 = time.perf_counter() - t0, os.times()
+    stop.set()
+    watcher.join()
     if rc:
         raise SystemExit(f"mhad_ext {' '.join(argv)} exited {rc}:\n{log.getvalue()}")
     return {"seconds": round(wall, 2),
-            "cpu_seconds": round(c1.user + c1.system - c0.user - c0.system, 2),
+            "cpu_seconds": round(c1.user + c1.system - c0.user - c0.system
+                                 + c1.children_user + c1.children_system
+                                 - c0.children_user - c0.children_system, 2),
             "peak_rss_mb": round(rss_mb("VmHWM")), "rss_before_mb": round(rss_before),
+            "worker_peak_rss_mb": sorted(round(v) for v in workers_peak.values() if v > 0),
             "methods": method_table(log.getvalue())}
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(k) for k in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out += kids
+            todo += kids
+    return out
+
+
+def _vm_hwm_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
 
 
 def method_table(text: str) -> dict:
@@ -110,10 +153,11 @@ def method_table(text: str) -> dict:
     return rows
 
 
-def run_child(info: dict, out: Path, src: Path) -> dict:
+def run_child(info: dict, out: Path, src: Path, workers: int = 1) -> dict:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(src), str(HERE)])}
     argv = ["evaluate", info["version_dir"], "--model", info["ae_model"], "--brace-model",
-            info["brace_model"], "--out", str(out)]
+            info["brace_model"], "--out", str(out)] + (["--workers", str(workers)]
+                                                      if workers > 1 else [])
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", json.dumps(argv)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -150,15 +194,17 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     info = prepare(args.release, args.work, args.sequences, args.ae_epochs, args.brace_epochs)
     start = machine()
-    rows = {"evaluate": run_child(info, args.work / "eval-this", REPO)}
-    print(f"evaluate: {json.dumps(rows['evaluate'])}", flush=True)
+    plan = [("evaluate", REPO, 1), ("evaluate_workers_2", REPO, 2)]
     if args.baseline_src:
-        rows["baseline"] = run_child(info, args.work / "eval-baseline", args.baseline_src)
-        print(f"baseline: {json.dumps(rows['baseline'])}", flush=True)
+        plan.append(("baseline", args.baseline_src, 1))
+    rows = {}
+    for name, src, workers in plan:
+        rows[name] = run_child(info, args.work / f"eval-{name}", src, workers)
+        print(f"{name}: {json.dumps(rows[name])}", flush=True)
     with open(Path(info["version_dir"]) / "manifest.json") as f:
         seqs = json.load(f)["stages"]["published"]["sequences"]
     frames = sum(r["n_frames"] for r in seqs.values())
-    this = rows["evaluate"]
+    this = min((rows["evaluate"], rows["evaluate_workers_2"]), key=lambda r: r["seconds"])
     report = {
         "sequences": len(seqs), "frames": frames, **info,
         "environment": environment(torch=torch.__version__, torch_threads=torch.get_num_threads()),
@@ -172,7 +218,7 @@ def main() -> None:
           f"{start['load_average_1_5_15']} at start")
     for name, r in rows.items():
         print(f"{name}: {r['seconds']:.1f} s (CPU {r['cpu_seconds']:.1f} s), peak RSS "
-              f"{r['peak_rss_mb']} MB")
+              f"{r['peak_rss_mb']} MB, workers' {r['worker_peak_rss_mb']} MB")
         for m, t in r["methods"].items():
             print(f"  {m:<14} {t['seconds']:8.2f} s  {t['ms_per_frame']:7.3f} ms/frame")
     write_results(RESULTS, report)
