@@ -74,7 +74,7 @@ def valid_pairs(est, ref, mask_est=None, mask_ref=None) -> np.ndarray:
     if est.shape != ref.shape:
         raise ValueError(f"est has shape {est.shape} but ref has {ref.shape}: both must be "
                          "(T, J, 3) mm positions of the same frames and joints.")
-    valid = np.isfinite(est).all(axis=-1) & np.isfinite(ref).all(axis=-1)
+    valid = finite_points(est) & finite_points(ref)
     for name, mask in (("mask_est", mask_est), ("mask_ref", mask_ref)):
         if mask is not None:
             valid &= _mask(mask, est.shape[:-1], name)
@@ -88,7 +88,7 @@ def mpjpe_mm(est, ref, mask_est=None, mask_ref=None, per_joint: bool = False):
     Returns a float, or with ``per_joint`` the (J,) per-joint means.
     """
     valid = valid_pairs(est, ref, mask_est, mask_ref)
-    error = np.linalg.norm(_diff(est, ref, valid), axis=-1)
+    error = norm_mm(_diff(est, ref, valid))
     per = _mean_over_frames(error, valid)
     return per if per_joint else _mean_over_joints(per)
 
@@ -109,7 +109,7 @@ def bone_lengths_mm(positions, parents) -> np.ndarray:
     """(…, n_bones) lengths |x_child − x_parent| in mm, bones in ``Skeleton.bones()`` order."""
     child, parent = _bones(parents)
     positions = _positions(positions, "positions")
-    return np.linalg.norm(positions[..., child, :] - positions[..., parent, :], axis=-1)
+    return norm_mm(positions[..., child, :] - positions[..., parent, :])
 
 
 def bone_length_error_mm(est, ref, parents, mask_est=None, mask_ref=None, per_bone: bool = False,
@@ -235,11 +235,11 @@ def mean_speed_mm_s(positions, fps: float, mask=None, per_joint: bool = False):
         raise ValueError(f"mean_speed_mm_s: positions must be (T, J, 3); got {positions.shape}.")
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"mean_speed_mm_s: fps must be a positive number in Hz, got {fps!r}.")
-    valid = np.isfinite(positions).all(axis=-1)
+    valid = finite_points(positions)
     if mask is not None:
         valid &= _mask(mask, positions.shape[:-1], "mask")
     both = valid[1:] & valid[:-1]
-    step = np.linalg.norm(np.where(both[..., None], positions[1:] - positions[:-1], 0.0), axis=-1)
+    step = norm_mm(np.where(both[..., None], positions[1:] - positions[:-1], 0.0))
     per = _mean_over_frames(step * fps, both)
     return per if per_joint else _mean_over_joints(per)
 
@@ -286,6 +286,19 @@ def quadrant_analysis(est, ref, fps: float, skeleton: Skeleton = MHAD16, mask_es
 
 _TINY_MM = 1e-9
 """Vectors shorter than this (mm) have no direction: their angles are NaN."""
+
+
+def norm_mm(v) -> np.ndarray:
+    """|v| of (…, 3) vectors: ``np.linalg.norm(v, axis=-1)`` with the same sums in the same
+    order (so the same bits), written out: numpy's reduction over a last axis of 3 is about 12×
+    slower on the (T, J, 3) arrays of a whole dataset."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+
+
+def finite_points(x) -> np.ndarray:
+    """(…) bool: every coordinate of the (…, 3) point is finite (``np.isfinite(x).all(-1)``,
+    written out for speed like :func:`norm_mm`)."""
+    return np.isfinite(x[..., 0]) & np.isfinite(x[..., 1]) & np.isfinite(x[..., 2])
 
 
 def _positions(x, name):

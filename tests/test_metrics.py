@@ -295,3 +295,17 @@ def test_mean_speed_skips_missing_frames():
     mask[3, 0] = False
     np.testing.assert_allclose(mean_speed_mm_s(x, fps, mask, per_joint=True), [100.0, 12.5])
     assert mean_speed_mm_s(x, fps, mask) == pytest.approx(56.25)
+
+
+def test_the_written_out_norm_and_finiteness_are_numpys_bit_for_bit():
+    """norm_mm and finite_points replace numpy's reductions over the last axis for speed
+    (issue 14); they must give the same bits, also on views and with NaN and inf."""
+    from mhad_ext.metrics import finite_points, norm_mm
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 500, (400, 17, 3)) * rng.choice([1e-6, 1.0, 1e6], (400, 17, 1))
+    x[::7, 2, 1] = np.nan
+    x[::11, 5, 0] = np.inf
+    for v in (x, x[:, ::2], x[::-3, 1:], np.asfortranarray(x)):
+        np.testing.assert_array_equal(norm_mm(v), np.linalg.norm(v, axis=-1))
+        np.testing.assert_array_equal(finite_points(v), np.isfinite(v).all(axis=-1))

@@ -153,7 +153,7 @@ def score(items: list[Scored], skeleton: Skeleton) -> dict:
              "bone_error_mm": metrics.bone_length_error_mm(est, ref, skeleton, mask_ref=ref_mask),
              "bone_error_mean_mm": metrics.bone_length_error_mm(est, ref, skeleton,
                                                                 mask_ref=ref_mask, mode="mean"),
-             "gross_fraction": float(np.mean(np.linalg.norm(est - ref, axis=-1)[valid] > 200.0)),
+             "gross_fraction": float(np.mean(metrics.norm_mm(est - ref)[valid] > 200.0)),
              "coverage": float(valid.sum() / max(ref_mask.sum(), 1))}
         if has_angles:
             r["angle_error_deg"] = metrics.angle_error_deg(est, ref, skeleton, mask_ref=ref_mask)
