@@ -2,14 +2,27 @@
 
 About 150,000 Kinect frames × 16 joints in 659 sequences (plus their 480 Hz mocap), shard I/O
 included, on the process executor with 2 workers. The inputs come from benchmark-only source
-stages (bench/chain_sources.py); their generation is not timed. Target: under 60 s.
-Writes bench/results/chain.json.
+stages (bench/chain_sources.py); their generation is not timed, and ``--work DIR`` keeps them
+between runs (the chain's five stage folders are deleted before each run, so the chain is always
+computed afresh). The chain is built in a child process of its own, which reports its wall and
+CPU times (its own and its workers'), the peak RSS (VmHWM) of itself and of each worker
+(sampled every 0.2 s), and the machine's load average. Target: under 15 s (moonshot 10 s).
+Writes bench/results/chain.json (or ``--json PATH``).
+
+    python bench/bench_chain.py [--work DIR] [--workers 2] [--json PATH]
+    python bench/bench_chain.py --work DIR --profile PROFILE.pstats   # serial, under cProfile
 """
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import platform
+import shutil
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -29,33 +42,156 @@ stages = ["mocap", "estimate", "hampel", "match", "sync", "register", "debias"]
 plugins = ["chain_sources"]
 """
 CHAIN = ("hampel", "match", "sync", "register", "debias")
+TARGET_S = 15.0
 
 
-def main(workers: int = 2) -> None:
-    import os
+def _paths(work: Path) -> tuple[Path, Path, Path]:
+    """(pipeline TOML, raw folder, output root) under ``work``."""
+    return work / "chain.toml", work / "raw", work / "out"
 
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        (tmp / "raw").mkdir()
-        pipe = tmp / "chain.toml"
-        pipe.write_text(TOML)
-        t0 = time.perf_counter()
-        summaries = mhad_ext.build(pipe, out=tmp / "out", raw_root=tmp / "raw",
-                                   executor="processes", workers=workers).summaries
-        total = time.perf_counter() - t0
-    chain_s = sum(summaries[s].seconds for s in CHAIN)
-    frames = summaries["debias"].frames
-    result = {"sequences": summaries["debias"].done, "kinect_frames": frames,
-              "workers": workers, "chain_seconds": round(chain_s, 2),
-              "per_stage_seconds": {s: round(summaries[s].seconds, 2) for s in CHAIN},
-              "input_generation_seconds": round(total - chain_s, 2), "target_seconds": 60}
-    print(f"hampel → debias on {result['sequences']} sequences, {frames:,} Kinect frames × 16 "
-          f"joints ({workers} workers, shard I/O included): {chain_s:.1f} s (target < 60 s)")
+
+def prepare(work: Path, workers: int) -> float:
+    """Generate the source stages' shards under ``work`` (a no-op when they are there) and
+    delete the chain's stage folders; the generation's seconds."""
+    pipe, raw, out = _paths(work)
+    raw.mkdir(parents=True, exist_ok=True)
+    pipe.write_text(TOML)
+    t0 = time.perf_counter()
+    for source in ("mocap", "estimate"):
+        mhad_ext.build(pipe, out=out, raw_root=raw, stage=source, executor="processes",
+                       workers=workers)
     for s in CHAIN:
-        print(f"  {s:>9}: {summaries[s].seconds:6.1f} s")
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "chain.json").write_text(json.dumps(result, indent=1) + "\n")
+        shutil.rmtree(out / "bench_chain" / "0.0.1" / s, ignore_errors=True)
+    return time.perf_counter() - t0
+
+
+def vm_kib(pid: int | str, key: str) -> int:
+    """``key`` (VmHWM, VmRSS) of process ``pid`` in KiB from /proc, 0 if it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class WorkerPeaks(threading.Thread):
+    """Samples the VmHWM of every child process every ``period_s`` until stopped."""
+
+    def __init__(self, period_s: float = 0.2):
+        super().__init__(daemon=True)
+        self.period_s, self.peaks, self.stop = period_s, {}, threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            for task in Path("/proc/self/task").iterdir():
+                try:
+                    pids = (task / "children").read_text().split()
+                except OSError:
+                    continue
+                for pid in pids:
+                    self.peaks[pid] = max(self.peaks.get(pid, 0), vm_kib(pid, "VmHWM"))
+            self.stop.wait(self.period_s)
+
+
+def chain_child(work: Path, workers: int) -> dict:
+    """Build the chain (its stage folders deleted beforehand) and measure it."""
+    import resource
+
+    pipe, raw, out = _paths(work)
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])
+    load_before = os.getloadavg()
+    sampler = WorkerPeaks()
+    sampler.start()
+    t0, c0 = time.perf_counter(), os.times()
+    res = mhad_ext.build(pipe, out=out, raw_root=raw, executor="processes", workers=workers)
+    wall, c1 = time.perf_counter() - t0, os.times()
+    sampler.stop.set()
+    sampler.join()
+    s = res.summaries
+    return {"sequences": s["debias"].done, "kinect_frames": s["debias"].frames,
+            "chain_seconds": round(sum(s[x].seconds for x in CHAIN), 2),
+            "per_stage_seconds": {x: round(s[x].seconds, 2) for x in CHAIN},
+            "build_wall_seconds": round(wall, 2),
+            "cpu_seconds_parent": round(c1.user + c1.system - c0.user - c0.system, 2),
+            "cpu_seconds_workers": round(c1.children_user + c1.children_system
+                                         - c0.children_user - c0.children_system, 2),
+            "peak_rss_mb_parent": round(vm_kib("self", "VmHWM") / 1024, 1),
+            "peak_rss_mb_workers": sorted(round(v / 1024, 1) for v in sampler.peaks.values()),
+            "ru_maxrss_mb_children": round(
+                resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1),
+            "load_average_before": [round(x, 2) for x in load_before],
+            "load_average_after": [round(x, 2) for x in os.getloadavg()]}
+
+
+def profile(work: Path, path: Path) -> None:
+    """Build the chain serially in this process under cProfile; write the stats to ``path``."""
+    import cProfile
+    import pstats
+
+    pipe, raw, out = _paths(work)
+    prof = cProfile.Profile()
+    t0, c0 = time.perf_counter(), time.process_time()
+    prof.enable()
+    res = mhad_ext.build(pipe, out=out, raw_root=raw, executor="serial")
+    prof.disable()
+    print(f"serial chain under cProfile: {time.perf_counter() - t0:.1f} s wall, "
+          f"{time.process_time() - c0:.1f} s CPU; per stage: " + ", ".join(
+              f"{x} {res.summaries[x].seconds:.1f}" for x in CHAIN))
+    prof.dump_stats(path)
+    pstats.Stats(str(path)).sort_stats("tottime").print_stats(30)
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    return {"cpu": cpu, "cores": os.cpu_count(), "system": f"{platform.system()} "
+            f"{platform.release()}", "python": platform.python_version()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, help="keep the generated inputs here between runs "
+                    "(default: a temporary folder)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=HERE / "results" / "chain.json")
+    ap.add_argument("--profile", type=Path, metavar="PSTATS",
+                    help="instead: the chain serially under cProfile, stats written here")
+    ap.add_argument("--chain-child", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.chain_child:
+        print(json.dumps(chain_child(a.work, a.workers)))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        work = (a.work or Path(tmp)).resolve()
+        os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])
+        generation_s = prepare(work, a.workers)
+        if a.profile:
+            profile(work, a.profile)
+            return
+        run = subprocess.run([sys.executable, __file__, "--chain-child", "--work", str(work),
+                              "--workers", str(a.workers)], capture_output=True, text=True)
+        if run.returncode != 0:
+            raise SystemExit(f"the chain build failed:\n{run.stderr}")
+        result = {**json.loads(run.stdout.strip().splitlines()[-1]), "workers": a.workers,
+                  "input_generation_seconds": round(generation_s, 2),
+                  "target_seconds": TARGET_S, "machine": machine()}
+    print(f"hampel → debias on {result['sequences']} sequences, {result['kinect_frames']:,} "
+          f"Kinect frames × 16 joints ({a.workers} workers, shard I/O included): "
+          f"{result['chain_seconds']:.1f} s (target < {TARGET_S:g} s); whole build "
+          f"{result['build_wall_seconds']:.1f} s, CPU {result['cpu_seconds_parent']:.1f} s "
+          f"(parent) + {result['cpu_seconds_workers']:.1f} s (workers)")
+    for s in CHAIN:
+        print(f"  {s:>9}: {result['per_stage_seconds'][s]:6.1f} s")
+    print(f"peak RSS: parent {result['peak_rss_mb_parent']:.0f} MB, workers "
+          f"{result['peak_rss_mb_workers']} MB; load average {result['load_average_before']} → "
+          f"{result['load_average_after']}")
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(result, indent=1) + "\n")
 
 
 if __name__ == "__main__":
