@@ -27,8 +27,14 @@ def fsync_dir(path: Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | Path, *, fsync: bool = True):
-    """Yield a temporary path beside ``path``; on success (fsync it and) move it into place."""
+def atomic_path(path: str | Path, *, fsync: bool = True, fsync_folder: bool = True):
+    """Yield a temporary path beside ``path``; on success (fsync it and) move it into place.
+
+    With ``fsync``, the file's bytes reach the disk before the rename, and (``fsync_folder``)
+    the folder after it, so that the rename survives a crash of the machine too.
+    ``fsync_folder=False`` leaves that to a caller who renames many files into one folder and
+    fsyncs the folder once before anything refers to them (the build engine, before it saves
+    the manifest that indexes new shards)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
@@ -41,7 +47,7 @@ def atomic_path(path: str | Path, *, fsync: bool = True):
             finally:
                 os.close(fd)
         os.replace(tmp, path)
-        if fsync:
+        if fsync and fsync_folder:
             fsync_dir(path.parent)
     finally:
         if tmp.exists():

@@ -180,3 +180,39 @@ def test_sync_masks_frames_without_reference_and_time_disagreement():
     ref_i, valid_i, _ = reference_at_kinect_frames(mocap, t_mocap, t_kin, frame,
                                                    method="interpolate")
     np.testing.assert_allclose(ref_i[3], mocap[frame[3]], atol=1e-9)   # on a mocap sample
+
+
+@pytest.mark.parametrize("bvh_toe", ["site", "toebase"])
+@pytest.mark.parametrize("bvh_neck", ["shoulder_midpoint", "neck_joint"])
+def test_sync_picks_frames_before_mapping_them_with_the_same_result(bvh_toe, bvh_neck):
+    """The sync stage maps only the mocap frames the correspondences pick to MHAD16; its
+    reference must equal the plain way, every frame mapped first, exactly (NaN and missing,
+    out-of-range and far-off correspondences included)."""
+    from mhad_ext.skeletons import MHAD_BVH
+    from mhad_ext.stages.match import bvh_to_mhad16
+
+    rng = np.random.default_rng(3)
+    n_kin = 40
+    x = rng.normal(0, 300, (n_kin * 16, 35, 3)).astype(np.float32)
+    x[100, MHAD_BVH.index("LeftForeArm")] = np.nan     # a lost marker: LElbow
+    mocap = Sequence("S01_A01_R01", {"time_s": np.arange(n_kin * 16) / 480.0, "positions": x,
+                                     "mask": np.isfinite(x).all(-1)},
+                     MHAD_BVH.joint_names, MHAD_BVH.parents, 480.0, "test")
+    frame = np.arange(n_kin) * 16
+    frame[[3, 4, 5, 6]] = [-1, n_kin * 16 + 5, 100, frame[6] + 48]
+    t_kin = np.arange(n_kin) / 30.0
+    t_kin[5] = 100 / 480.0
+    est = rng.normal(0, 300, (n_kin, 16, 3)).astype(np.float32)
+    match = Sequence("S01_A01_R01", {"time_s": t_kin, "positions": est,
+                                     "mask": np.ones((n_kin, 16), bool), "mocap_frame": frame},
+                     MHAD16.joint_names, MHAD16.parents, 30.0, "test",
+                     array_units={"mocap_frame": "frame"})
+    out = run_stage("sync", {"match": match, "mocap": mocap}, bvh_toe=bvh_toe, bvh_neck=bvh_neck)
+    plain, valid, offset = reference_at_kinect_frames(
+        bvh_to_mhad16(x, bvh_toe, bvh_neck), mocap.time_s, t_kin, frame)
+    ref_mask = valid[:, None] & np.isfinite(plain).all(-1)
+    plain[~ref_mask] = np.nan
+    np.testing.assert_array_equal(out.arrays["reference"], plain.astype(np.float32))
+    np.testing.assert_array_equal(out.arrays["reference_mask"], ref_mask)
+    np.testing.assert_array_equal(out.arrays["time_offset_ms"], offset)
+    assert ref_mask.sum() > 30 and not ref_mask[[3, 4, 6]].any() and not ref_mask[5].all()

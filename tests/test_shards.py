@@ -160,3 +160,25 @@ def test_manifest_paths_cannot_escape(tmp_path):
     (root / "manifest.json").write_text(json.dumps(man))
     with pytest.raises(ShardError, match="invalid sequence id"):
         Manifest.load(root)
+
+
+def test_written_integrity_hash_equals_the_one_read_back_from_the_file(tmp_path):
+    """The writer hashes the attribute values it writes (integrity_of), not the file read back
+    (integrity_hash, as validate does): both must agree on every kind of attribute, also for
+    non-ASCII text, an empty reference and source, several groups and JSON attrs."""
+    from mhad_ext.shards.schema import INTEGRITY_ATTR
+    from mhad_ext.shards.store import _read_group, integrity_hash
+
+    odd = make_seq("S02_A01_R01", frames=3, seed=1, reference=False)
+    odd.source, odd.axes = "Kinect Ü 2 – «test»", "Y up, mm; ∠ 0.5°"
+    odd.attrs = {"kinect": "K02", "nested": {"a": [1, 2.5, None, "x"]}, "_provenance": {"s": 1}}
+    empty = Sequence("S03_A01_R01", {"time_s": np.zeros(1), "positions": np.zeros((1, 1, 3),
+                     np.float32), "mask": np.ones((1, 1), bool)}, ("Ω",), (-1,), 480.0, source="")
+    for i, seqs in enumerate([[make_seq()], [odd], [make_seq(), odd, empty]]):
+        path = tmp_path / f"s{i}.h5"
+        hashes = write_shard(path, seqs, dataset="d é", dataset_version="0.1.0", stage="st")
+        assert hashes == {s.id: content_hash(s.arrays) for s in seqs}
+        with h5py.File(path, "r") as f:
+            arrays = {g: _read_group(f[g], path, None).arrays for g in f.keys()}
+            assert f.attrs[INTEGRITY_ATTR] == integrity_hash(f, arrays.__getitem__)
+        assert validate_shard(path) == []

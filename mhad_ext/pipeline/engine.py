@@ -23,7 +23,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..atomic import leftovers_note, remove_leftovers
+from ..atomic import fsync_dir, leftovers_note, remove_leftovers
 from ..errors import ConfigError, ShardError
 from ..progress import progress as progress_bar
 from ..sequence import check_sequence_id
@@ -48,6 +48,11 @@ from .task import GroupTask, Task, TaskResult, result_of
 UP_TO_DATE = "up-to-date"
 STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
 MANIFEST_FLUSH_S = 2.0
+#: ... and at least this many times as long as the last save took: rewriting the manifest of a
+#: large build (11 MB for 659 sequences through 7 stages, about 0.5 s) then costs the driver at
+#: most 5 % of its time, instead of growing with the square of the build. After a kill, the
+#: shards written since the last save are validated and adopted by the next build.
+MANIFEST_FLUSH_FACTOR = 20.0
 
 
 @dataclass
@@ -334,6 +339,8 @@ class Build:
         self._write_manifest_header()
         ok: set[tuple[str, str]] = set()
         summaries = []
+        written: set[str] = set()       # stage folders with shards renamed since the last save
+        last_save, save_s = time.perf_counter(), 0.0
         for s in self.stages:
             spec = get_stage(s)
             summ = StageSummary(s)
@@ -355,7 +362,6 @@ class Build:
             tasks = [ts[0] if len(members) == 1 else GroupTask(tuple(ts), {
                 m: self._input_paths(spec, m) for m in members}) for members, ts in batches.items()]
             t0 = time.perf_counter()
-            last_flush = t0
             n_shards = sum(len(ts) for ts in batches.values())
             bar = progress_bar(total=n_shards, desc=f"{s}", unit="seq",
                                disable=not progress or not tasks, leave=False)
@@ -363,6 +369,7 @@ class Build:
                 item = items[res.seq_id]
                 if res.ok:
                     ok.add((s, res.seq_id))
+                    written.add(s)
                     summ.done += 1
                     summ.frames += res.n_frames
                     self.manifest.set_row(s, res.seq_id, ok_row(res, item.provenance))
@@ -374,19 +381,32 @@ class Build:
                         "provenance": item.provenance, "shard": None, "error": res.error,
                         "error_path": res.error_path})
                 bar.update(1)
-                if time.perf_counter() - last_flush > MANIFEST_FLUSH_S:
-                    self.manifest.save()
-                    last_flush = time.perf_counter()
+                if time.perf_counter() - last_save > max(MANIFEST_FLUSH_S,
+                                                         MANIFEST_FLUSH_FACTOR * save_s):
+                    save_s = self._save_manifest(written)
+                    last_save = time.perf_counter()
             bar.close()
             summ.seconds = time.perf_counter() - t0
-            self.manifest.save()
             if spec.summarize:
                 metrics = {sid: r.get("metrics", {}) for sid, r in self.manifest.rows(s).items()
                            if r.get("status") == "ok" and sid in items}
                 summ.notes = summary_lines(spec.summarize, metrics, self.config.params[s])
             summaries.append(summ)
+        self._save_manifest(written)
         self._append_log(summaries, executor_name)
         return summaries
+
+    def _save_manifest(self, written: set[str]) -> float:
+        """fsync the stage folders in ``written`` (emptied), so that the renames of the shards
+        they received are on disk before the manifest indexes them (the workers skip that
+        fsync: one per folder instead of one per shard), then save the manifest; the seconds
+        it took."""
+        t0 = time.perf_counter()
+        for s in sorted(written):
+            fsync_dir(self.version_dir / s)
+        written.clear()
+        self.manifest.save()
+        return time.perf_counter() - t0
 
     def _remove_temporaries(self, log) -> None:
         """Delete the half-written files of killed runs: shard and report temporaries in the

@@ -2,7 +2,8 @@
 
 Tasks are plain picklable records holding paths, never open HDF5 handles, so any executor
 (serial, local processes, Dask workers on other machines sharing the file system) can run them.
-The worker writes the shard atomically; only the driver writes the manifest. A
+The worker writes the shard atomically (the driver fsyncs the stage folder before its manifest
+indexes it); only the driver writes the manifest. A
 :class:`GroupTask` computes a stage declared with ``group_by`` once for a whole group and writes
 the shard of each member that needs it: each member's inputs are read once, not once per member.
 """
@@ -66,11 +67,13 @@ META_KEYS = ("subject", "action", "repetition", "kinect")
 
 
 def result_of(seq: Sequence, stage: str, shard: Path, fingerprint: str,
-              seconds: float = 0.0) -> TaskResult:
-    """The manifest facts of a sequence just written to ``shard`` (hashes, stats, metrics)."""
+              seconds: float = 0.0, arrays_hash: str | None = None) -> TaskResult:
+    """The manifest facts of a sequence just written to ``shard`` (hashes, stats, metrics);
+    ``arrays_hash``: its :func:`content_hash`, when the writer computed it already."""
     return TaskResult(stage, seq.id, True, fingerprint, seconds, n_frames=seq.n_frames,
                       sha256=file_sha256(shard), size=shard.stat().st_size,
-                      content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
+                      content_hash=arrays_hash or content_hash(seq.arrays),
+                      stats=array_stats(seq.arrays),
                       metrics=seq.attrs.get("metrics", {}),
                       meta={k: seq.attrs[k] for k in META_KEYS if k in seq.attrs})
 
@@ -128,10 +131,12 @@ def _write(task: Task, seq, t0: float) -> TaskResult:
     seq.params = dict(task.params)
     seq.fingerprint = task.fingerprint
     seq.attrs["_provenance"] = task.provenance
-    write_shard(task.out_path, [seq], dataset=task.dataset, dataset_version=task.dataset_version,
-                stage=task.stage)
+    # the engine fsyncs each stage folder once, before the manifest indexes the shard
+    hashes = write_shard(task.out_path, [seq], dataset=task.dataset,
+                         dataset_version=task.dataset_version, stage=task.stage,
+                         fsync_folder=False)
     return result_of(seq, task.stage, Path(task.out_path), task.fingerprint,
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, hashes[seq.id])
 
 
 def _failed(task: Task, e: Exception, t0: float) -> TaskResult:

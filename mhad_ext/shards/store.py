@@ -65,26 +65,43 @@ def integrity_hash(f: h5py.File, arrays_of) -> str:
     dataset, except ``integrity_sha256`` itself) and every array (as :func:`content_hash`).
 
     ``arrays_of(group name)`` gives that group's arrays. The writer stores it as the root
-    attribute ``integrity_sha256``; ``validate_shard`` recomputes it, so a changed attribute
-    (which HDF5 does not checksum, unlike chunks) is caught too, and a shard that is intact
-    but differs from its manifest row can be told to be a later write rather than damage.
+    attribute ``integrity_sha256`` (computed by :func:`integrity_of` from the values it wrote);
+    ``validate_shard`` recomputes it from the file, so a changed attribute (which HDF5 does not
+    checksum, unlike chunks) is caught too, and a shard that is intact but differs from its
+    manifest row can be told to be a later write rather than damage.
+    """
+    def attrs(obj) -> dict:
+        return {k: _canonical_attr(obj.attrs[k]) for k in obj.attrs if k != INTEGRITY_ATTR}
+
+    return integrity_of(attrs(f), {
+        gname: (attrs(f[gname]), {d: attrs(f[gname][d]) for d in f[gname].keys()},
+                content_hash(arrays_of(gname))) for gname in f.keys()})
+
+
+def integrity_of(root_attrs: dict, groups: dict) -> str:
+    """:func:`integrity_hash` of a shard given as its attributes in :func:`_canonical_attr`
+    form: ``root_attrs`` {name: value}; ``groups`` {group name: (its attributes, {dataset
+    name: its attributes}, the :func:`content_hash` of its arrays)}.
+
+    The writer hashes the values it writes instead of reading them back from the file, which
+    costs about 30 µs per attribute (a third of a small shard's write); the result is the same
+    (tests/test_shards.py checks the stored hash against the file's).
     """
     h = hashlib.sha256()
 
-    def attrs(obj) -> None:
-        items = {k: _canonical_attr(obj.attrs[k]) for k in sorted(obj.attrs)
-                 if k != INTEGRITY_ATTR}
+    def attrs(items: dict) -> None:
+        items = {k: v for k, v in items.items() if k != INTEGRITY_ATTR}
         h.update(json.dumps(items, sort_keys=True).encode() + b"\n")
 
-    attrs(f)
-    for gname in sorted(f.keys()):
-        g = f[gname]
+    attrs(root_attrs)
+    for gname in sorted(groups):
+        group_attrs, dataset_attrs, arrays_hash = groups[gname]
         h.update(f"group {gname}\n".encode())
-        attrs(g)
-        for dname in sorted(g.keys()):
+        attrs(group_attrs)
+        for dname in sorted(dataset_attrs):
             h.update(f"dataset {dname}\n".encode())
-            attrs(g[dname])
-        h.update(content_hash(arrays_of(gname)).encode())
+            attrs(dataset_attrs[dname])
+        h.update(arrays_hash.encode())
     return h.hexdigest()
 
 
@@ -123,60 +140,76 @@ def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
 
 
 def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
-                dataset_version: str, stage: str) -> None:
-    """Write ``sequences`` to the shard ``path`` atomically; refuses arrays that break the schema."""
+                dataset_version: str, stage: str, fsync_folder: bool = True) -> dict[str, str]:
+    """Write ``sequences`` to the shard ``path`` atomically; refuses arrays that break the schema.
+
+    Returns {sequence id: :func:`content_hash` of its arrays}. ``fsync_folder=False``: the
+    caller fsyncs the shard's folder itself before it relies on the rename (see
+    :func:`mhad_ext.atomic.atomic_path`); the file's bytes are always fsynced before it.
+    """
     for seq in sequences:
         problems = check_arrays(seq)
         if problems:
             raise ShardError(f"sequence {seq.id} breaks the shard schema: " + "; ".join(problems),
                              path=path, fix="this is a bug in the stage that produced it; "
                              "please report it with the sequence id")
-    with atomic_path(path) as tmp:
+    hashes = {}
+    with atomic_path(path, fsync_folder=fsync_folder) as tmp:
         with h5py.File(tmp, "w", track_order=True) as f:
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["dataset"] = dataset
-            f.attrs["dataset_version"] = dataset_version
-            f.attrs["stage"] = stage
-            f.attrs["mhad_ext_version"] = __version__
+            root = {"format_version": FORMAT_VERSION, "dataset": dataset,
+                    "dataset_version": dataset_version, "stage": stage,
+                    "mhad_ext_version": __version__}
+            for k, v in root.items():
+                f.attrs[k] = v
+            groups = {}
             for seq in sequences:
-                _write_group(f, seq)
-            arrays = {seq.id: {k: np.asarray(v) for k, v in seq.arrays.items()}
-                      for seq in sequences}
-            f.attrs[INTEGRITY_ATTR] = integrity_hash(f, arrays.__getitem__)
+                group_attrs, dataset_attrs = _write_group(f, seq)
+                hashes[seq.id] = content_hash({k: np.asarray(v) for k, v in seq.arrays.items()})
+                groups[seq.id] = (group_attrs, dataset_attrs, hashes[seq.id])
+            f.attrs[INTEGRITY_ATTR] = integrity_of(
+                {k: _canonical_attr(v) for k, v in root.items()}, groups)
+    return hashes
 
 
-def _write_group(f: h5py.File, seq: Sequence) -> None:
+def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
+    """Write one sequence's group; (its attributes, {dataset name: its attributes}) as
+    :func:`_canonical_attr` reads them back, for :func:`integrity_of`."""
     g = f.create_group(seq.id)
-    g.attrs["fingerprint"] = seq.fingerprint
-    g.attrs["params"] = json.dumps(seq.params, sort_keys=True)
-    g.attrs["provenance"] = json.dumps(seq.attrs.get("_provenance", {}), sort_keys=True)
-    g.attrs.create("joint_names", list(seq.joint_names), dtype=_STR)
-    g.attrs["parents"] = np.asarray(seq.parents, dtype=np.int32)
-    g.attrs["fps"] = float(seq.fps)
-    g.attrs["axes"] = seq.axes
-    g.attrs["units"] = seq.units
-    g.attrs["source"] = seq.source
-    g.attrs["primary"] = seq.primary
-    g.attrs["reference"] = seq.reference or ""
-    g.attrs["position_fields"] = json.dumps(list(seq.position_fields))
-    g.attrs["attrs"] = json.dumps({k: v for k, v in seq.attrs.items() if k != "_provenance"},
-                                  sort_keys=True)
+    group_attrs = {
+        "fingerprint": seq.fingerprint,
+        "params": json.dumps(seq.params, sort_keys=True),
+        "provenance": json.dumps(seq.attrs.get("_provenance", {}), sort_keys=True),
+        "joint_names": list(seq.joint_names),
+        "parents": np.asarray(seq.parents, dtype=np.int32),
+        "fps": float(seq.fps), "axes": seq.axes, "units": seq.units, "source": seq.source,
+        "primary": seq.primary, "reference": seq.reference or "",
+        "position_fields": json.dumps(list(seq.position_fields)),
+        "attrs": json.dumps({k: v for k, v in seq.attrs.items() if k != "_provenance"},
+                            sort_keys=True)}
+    for k, v in group_attrs.items():
+        if k == "joint_names":
+            g.attrs.create(k, v, dtype=_STR)
+        else:
+            g.attrs[k] = v
     masks = {mask_name(n, seq.primary): n for n in seq.position_fields}
+    dataset_attrs = {}
     for name in sorted(seq.arrays):
         a = np.asarray(seq.arrays[name])
         d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), compression="gzip",
                              compression_opts=GZIP_LEVEL, shuffle=True, fletcher32=True,
                              track_times=False)
         if name in seq.position_fields:
-            d.attrs["units"] = "mm"
-            d.attrs["mask"] = mask_name(name, seq.primary)
+            da = {"units": "mm", "mask": mask_name(name, seq.primary)}
         elif name in masks:
-            d.attrs["units"] = "bool"
-            d.attrs["mask_of"] = masks[name]
+            da = {"units": "bool", "mask_of": masks[name]}
         elif name == "time_s":
-            d.attrs["units"] = "s"
+            da = {"units": "s"}
         else:
-            d.attrs["units"] = seq.array_units[name]
+            da = {"units": seq.array_units[name]}
+        for k, v in da.items():
+            d.attrs[k] = v
+        dataset_attrs[name] = {k: _canonical_attr(v) for k, v in da.items()}
+    return {k: _canonical_attr(v) for k, v in group_attrs.items()}, dataset_attrs
 
 
 # --- reading ---------------------------------------------------------------------------------

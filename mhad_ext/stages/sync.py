@@ -63,10 +63,19 @@ PARAMS = {
 def _stage(ctx: StageContext) -> Sequence:
     d, m = ctx.inputs["match"], ctx.inputs["mocap"]
     p = ctx.params
-    mocap16 = bvh_to_mhad16(m.positions, p["bvh_toe"], p["bvh_neck"])
+
+    def to16(x):
+        return bvh_to_mhad16(x, p["bvh_toe"], p["bvh_neck"])
+
+    # correspondences pick 1 mocap frame in 16 (480 Hz against 30): the 35 joints are picked
+    # first and only those frames mapped to MHAD16, which maps each frame on its own, so the
+    # result is the same as mapping every frame first (tests/test_postprocess.py checks it)
+    picked = p["method"] == "correspondence"
     ref, valid, offset_ms = reference_at_kinect_frames(
-        mocap16, m.time_s, d.time_s, d.arrays["mocap_frame"], method=p["method"],
-        max_time_offset_ms=p["max_time_offset_ms"])
+        m.positions if picked else to16(m.positions), m.time_s, d.time_s,
+        d.arrays["mocap_frame"], method=p["method"], max_time_offset_ms=p["max_time_offset_ms"])
+    if picked:
+        ref = to16(ref)
     ref_mask = valid[:, None] & np.isfinite(ref).all(-1)
     ref[~ref_mask] = np.nan
     no_ref = int((~valid).sum())
