@@ -1,6 +1,8 @@
 """hampel → match → sync → register → debias: end to end on synthetic trees, and bad input."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import build_dataset
@@ -216,3 +218,38 @@ def test_sync_picks_frames_before_mapping_them_with_the_same_result(bvh_toe, bvh
     np.testing.assert_array_equal(out.arrays["reference_mask"], ref_mask)
     np.testing.assert_array_equal(out.arrays["time_offset_ms"], offset)
     assert ref_mask.sum() > 30 and not ref_mask[[3, 4, 6]].any() and not ref_mask[5].all()
+
+
+@pytest.mark.slow
+def test_fused_chain_writes_what_the_stages_built_one_by_one_write(trees, tmp_path,
+                                                                    monkeypatch):
+    """The engine runs estimate → debias as one fused run, each stage's output handed to the
+    next in memory (only the mocap shard is read, by sync); building the stages one by one
+    (each reading its input from its shard) must give the same shards: the same bytes,
+    content hash, statistics and metrics."""
+    import json
+
+    from mhad_ext.pipeline import task
+
+    reads = []
+
+    def counting_read(path, seq_id, *args, **kwargs):
+        reads.append(Path(path).parent.name)
+        return read(path, seq_id, *args, **kwargs)
+    read = task.read_sequence
+    monkeypatch.setattr(task, "read_sequence", counting_read)
+    fused = build_dataset(None, trees[0], tmp_path / "fused", CHAIN)
+    assert set(reads) == {"mocap"} and len(reads) == fused.summaries["debias"].done
+    monkeypatch.undo()
+    stages = ["mocap", "estimate", "hampel", "match", "sync", "register", "debias"]
+    for s in stages:
+        plain = build_dataset(None, trees[0], tmp_path / "plain", CHAIN, stage=s)
+        assert plain.summaries[s].done == fused.summaries[s].done > 0
+    rows = [json.loads((b.version_dir / "manifest.json").read_text())["stages"]
+            for b in (fused, plain)]
+    for s in stages:
+        a, b = rows[0][s]["sequences"], rows[1][s]["sequences"]
+        assert sorted(a) == sorted(b)
+        for sid in a:
+            for key in ("sha256", "content_hash", "stats", "metrics", "n_frames"):
+                assert a[sid][key] == b[sid][key], (s, sid, key)

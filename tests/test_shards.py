@@ -177,8 +177,35 @@ def test_written_integrity_hash_equals_the_one_read_back_from_the_file(tmp_path)
     for i, seqs in enumerate([[make_seq()], [odd], [make_seq(), odd, empty]]):
         path = tmp_path / f"s{i}.h5"
         hashes = write_shard(path, seqs, dataset="d é", dataset_version="0.1.0", stage="st")
-        assert hashes == {s.id: content_hash(s.arrays) for s in seqs}
+        assert {i: w.content_hash for i, w in hashes.items()} == {
+            s.id: content_hash(s.arrays) for s in seqs}
         with h5py.File(path, "r") as f:
             arrays = {g: _read_group(f[g], path, None).arrays for g in f.keys()}
             assert f.attrs[INTEGRITY_ATTR] == integrity_hash(f, arrays.__getitem__)
         assert validate_shard(path) == []
+
+
+def test_as_read_equals_reading_the_shard_back(tmp_path):
+    """The build engine hands a stage's output to the next stage of a fused run as
+    ``as_read`` makes it, not read from the shard: every field must equal read_sequence's."""
+    import dataclasses
+
+    from mhad_ext.shards.store import as_read
+
+    odd = make_seq("S02_A01_R01", frames=4, seed=2, reference=False)
+    odd.attrs = {"kinect": "K02", "t": (1, 2), "nested": {"x": [1.5, None]},
+                 "_provenance": {"stage": "s"}}
+    odd.arrays["hampel_replaced"] = np.zeros((4, 16, 3), bool)
+    odd.array_units["hampel_replaced"] = "bool"
+    for seq in (make_seq(), odd):
+        path = tmp_path / f"{seq.id}.h5"
+        written = write_shard(path, [seq], dataset="d", dataset_version="0.1.0", stage="s")
+        fast, plain = as_read(seq, written[seq.id], path), read_sequence(path, seq.id)
+        assert list(fast.arrays) == list(plain.arrays)
+        for name, a in plain.arrays.items():
+            assert fast.arrays[name].dtype == a.dtype and fast.arrays[name].flags.c_contiguous
+            assert fast.arrays[name] is not seq.arrays[name]       # a copy, as a read is
+            np.testing.assert_array_equal(fast.arrays[name], a)
+        others = [f.name for f in dataclasses.fields(plain) if f.name != "arrays"]
+        assert {k: getattr(fast, k) for k in others} == {k: getattr(plain, k) for k in others}
+        assert "_provenance" in fast.attrs and type(fast.attrs.get("t", [])) is list   # JSON

@@ -43,7 +43,7 @@ from ..shards.store import (
 from .config import PipelineConfig
 from .fingerprint import RawHashCache, fingerprint, provenance
 from .stage import RawInput, get_stage
-from .task import GroupTask, Task, TaskResult, result_of
+from .task import ChainTask, GroupTask, Task, TaskResult, result_of
 
 UP_TO_DATE = "up-to-date"
 STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
@@ -341,60 +341,129 @@ class Build:
         summaries = []
         written: set[str] = set()       # stage folders with shards renamed since the last save
         last_save, save_s = time.perf_counter(), 0.0
-        for s in self.stages:
-            spec = get_stage(s)
-            summ = StageSummary(s)
-            items = {i.seq_id: i for i in self.plan[s]}
-            batches: dict[tuple[str, ...], list[Task]] = {}   # group (or one sequence) -> tasks
-            groups = self._groups(spec, self.config.params[s], list(items))
-            for item in items.values():
-                members = groups.get(item.seq_id, [item.seq_id])
-                upstream_ok = all((up, m) in ok for up in spec.inputs for m in members)
-                if not upstream_ok:
-                    summ.blocked += 1
-                    continue
-                if not item.needs_run:
-                    summ.skipped += 1
-                    ok.add((s, item.seq_id))
-                    continue
-                batches.setdefault(tuple(members), []).append(self._task(item))
-            # a group of two or more is computed once, by one task, for all its members
-            tasks = [ts[0] if len(members) == 1 else GroupTask(tuple(ts), {
-                m: self._input_paths(spec, m) for m in members}) for members, ts in batches.items()]
+        plan = {s: {i.seq_id: i for i in self.plan[s]} for s in self.stages}
+        for run in self._runs():
+            summs = {s: StageSummary(s) for s in run}
+            tasks, n_shards = self._chain_tasks(run, summs, ok) if len(run) > 1 else \
+                self._stage_tasks(run[0], summs[run[0]], ok)
+            task_s = dict.fromkeys(run, 0.0)
             t0 = time.perf_counter()
-            n_shards = sum(len(ts) for ts in batches.values())
-            bar = progress_bar(total=n_shards, desc=f"{s}", unit="seq",
+            bar = progress_bar(total=n_shards, desc=" → ".join(run), unit="shard",
                                disable=not progress or not tasks, leave=False)
             for res in submit_all(tasks):
-                item = items[res.seq_id]
+                self._record(res, plan[res.stage][res.seq_id], summs[res.stage], ok)
                 if res.ok:
-                    ok.add((s, res.seq_id))
-                    written.add(s)
-                    summ.done += 1
-                    summ.frames += res.n_frames
-                    self.manifest.set_row(s, res.seq_id, ok_row(res, item.provenance))
-                else:
-                    summ.failed += 1
-                    summ.failures.append((res.seq_id, res.error_path, res.error))
-                    self.manifest.set_row(s, res.seq_id, {
-                        "status": "failed", "fingerprint": res.fingerprint,
-                        "provenance": item.provenance, "shard": None, "error": res.error,
-                        "error_path": res.error_path})
+                    written.add(res.stage)
+                task_s[res.stage] += res.seconds
                 bar.update(1)
                 if time.perf_counter() - last_save > max(MANIFEST_FLUSH_S,
                                                          MANIFEST_FLUSH_FACTOR * save_s):
                     save_s = self._save_manifest(written)
                     last_save = time.perf_counter()
             bar.close()
-            summ.seconds = time.perf_counter() - t0
-            if spec.summarize:
-                metrics = {sid: r.get("metrics", {}) for sid, r in self.manifest.rows(s).items()
-                           if r.get("status") == "ok" and sid in items}
-                summ.notes = summary_lines(spec.summarize, metrics, self.config.params[s])
-            summaries.append(summ)
+            wall_s = time.perf_counter() - t0
+            for s in run:        # a fused run's wall time, shared out by its stages' task time
+                summs[s].seconds = wall_s * task_s[s] / max(sum(task_s.values()), 1e-9) \
+                    if len(run) > 1 else wall_s
+                spec = get_stage(s)
+                if spec.summarize:
+                    metrics = {sid: r.get("metrics", {}) for sid, r in
+                               self.manifest.rows(s).items()
+                               if r.get("status") == "ok" and sid in plan[s]}
+                    summs[s].notes = summary_lines(spec.summarize, metrics, self.config.params[s])
+                summaries.append(summs[s])
         self._save_manifest(written)
         self._append_log(summaries, executor_name)
         return summaries
+
+    def _runs(self) -> list[list[str]]:
+        """The stages in order, as the runs the build executes one after the other.
+
+        Consecutive stages that each read the stage before them (and otherwise only stages of
+        earlier runs), none of them grouped, form one run: each sequence goes through it in
+        one :class:`ChainTask`, which hands each stage's output on in memory instead of reading
+        it back from the shard just written (a third of a small shard's cost). Every shard is
+        still written, so resuming and ``--stage`` work as before. Other stages run alone.
+        """
+        def fusable(s: str) -> bool:
+            return not self._groups(get_stage(s), self.config.params[s],
+                                    [i.seq_id for i in self.plan[s]])
+
+        runs: list[list[str]] = []
+        for s in self.stages:
+            inputs = set(get_stage(s).inputs)
+            run = runs[-1] if runs else []
+            if run and run[-1] in inputs and not inputs & set(run[:-1]) and fusable(run[-1]) \
+                    and fusable(s):
+                run.append(s)
+            else:
+                runs.append([s])
+        return runs
+
+    def _stage_tasks(self, s: str, summ: StageSummary, ok: set) -> tuple[list, int]:
+        """The tasks of one stage run alone (a GroupTask per group of two or more), and the
+        number of shards they write; counts the skipped and blocked items in ``summ``."""
+        spec = get_stage(s)
+        items = {i.seq_id: i for i in self.plan[s]}
+        batches: dict[tuple[str, ...], list[Task]] = {}   # group (or one sequence) -> tasks
+        groups = self._groups(spec, self.config.params[s], list(items))
+        for item in items.values():
+            members = groups.get(item.seq_id, [item.seq_id])
+            upstream_ok = all((up, m) in ok for up in spec.inputs for m in members)
+            if not upstream_ok:
+                summ.blocked += 1
+                continue
+            if not item.needs_run:
+                summ.skipped += 1
+                ok.add((s, item.seq_id))
+                continue
+            batches.setdefault(tuple(members), []).append(self._task(item))
+        # a group of two or more is computed once, by one task, for all its members
+        tasks = [ts[0] if len(members) == 1 else GroupTask(tuple(ts), {
+            m: self._input_paths(spec, m) for m in members}) for members, ts in batches.items()]
+        return tasks, sum(len(ts) for ts in batches.values())
+
+    def _chain_tasks(self, run: list[str], summs: dict, ok: set) -> tuple[list, int]:
+        """One ChainTask per sequence through the fused ``run`` (its out-of-date stages), and
+        the number of shards they write; counts the skipped and blocked items in ``summs``."""
+        items = {s: {i.seq_id: i for i in self.plan[s]} for s in run}
+        chains, n_shards = [], 0
+        for seq_id in items[run[0]]:     # every later stage's sequences are among these
+            tasks: list[Task] = []
+            for s in run:
+                item = items[s].get(seq_id)
+                if item is None:
+                    break
+                pending = {t.stage for t in tasks}
+                if not all((up, seq_id) in ok or up in pending for up in get_stage(s).inputs):
+                    summs[s].blocked += 1
+                elif not item.needs_run:
+                    summs[s].skipped += 1
+                    ok.add((s, seq_id))
+                else:
+                    tasks.append(self._task(item))
+            if tasks:
+                chains.append(ChainTask(tuple(tasks)))
+                n_shards += len(tasks)
+        return chains, n_shards
+
+    def _record(self, res: TaskResult, item: Item, summ: StageSummary, ok: set) -> None:
+        """Count one task's result (of ``item``) in its stage's summary and index it in the
+        manifest."""
+        if res.blocked:
+            summ.blocked += 1
+        elif res.ok:
+            ok.add((res.stage, res.seq_id))
+            summ.done += 1
+            summ.frames += res.n_frames
+            self.manifest.set_row(res.stage, res.seq_id, ok_row(res, item.provenance))
+        else:
+            summ.failed += 1
+            summ.failures.append((res.seq_id, res.error_path, res.error))
+            self.manifest.set_row(res.stage, res.seq_id, {
+                "status": "failed", "fingerprint": res.fingerprint,
+                "provenance": item.provenance, "shard": None, "error": res.error,
+                "error_path": res.error_path})
 
     def _save_manifest(self, written: set[str]) -> float:
         """fsync the stage folders in ``written`` (emptied), so that the renames of the shards

@@ -16,7 +16,14 @@ from pathlib import Path
 
 from ..errors import MhadExtError
 from ..sequence import Sequence
-from ..shards.store import array_stats, content_hash, file_sha256, read_sequence, write_shard
+from ..shards.store import (
+    array_stats,
+    as_read,
+    content_hash,
+    file_sha256,
+    read_sequence,
+    write_shard,
+)
 from .stage import RawInput, StageContext, get_stage, load_plugins
 
 
@@ -45,6 +52,17 @@ class GroupTask:
     member_paths: dict
 
 
+@dataclass(frozen=True)
+class ChainTask:
+    """The tasks of one sequence through consecutive stages that each read the stage before
+    (a fused run of the engine), computed in order by one worker. Each writes its shard as its
+    own Task would, and hands its output to the next in memory, as the shard reads back
+    (:func:`~mhad_ext.shards.store.as_read`), instead of the next reading it from the file.
+    A task whose input failed (or was blocked) is blocked: nothing written, ``blocked`` set."""
+
+    tasks: tuple[Task, ...]
+
+
 @dataclass
 class TaskResult:
     stage: str
@@ -61,6 +79,7 @@ class TaskResult:
     meta: dict = field(default_factory=dict)
     error: str = ""
     error_path: str = ""
+    blocked: bool = False       # not run: an input failed earlier in its ChainTask
 
 
 META_KEYS = ("subject", "action", "repetition", "kinect")
@@ -80,15 +99,34 @@ def result_of(seq: Sequence, stage: str, shard: Path, fingerprint: str,
 
 def run_task(task: Task) -> TaskResult:
     """Compute and write one shard; never raises for bad data (the failure is returned)."""
-    t0 = time.perf_counter()
-    try:
-        load_plugins(task.plugins)
-        spec = get_stage(task.stage)
-        inputs = {name: read_sequence(path, task.seq_id) for name, path in task.input_paths.items()}
-        seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw))
-        return _write(task, seq, t0)
-    except Exception as e:
-        return _failed(task, e, t0)
+    return run_chain_task(ChainTask((task,)))[0]
+
+
+def run_chain_task(chain: ChainTask) -> list[TaskResult]:
+    """Run the tasks of a :class:`ChainTask` in order; the result of each (never raises for
+    bad data)."""
+    results, passed, bad = [], {}, set()      # passed: {stage: its output, as read back}
+    for i, task in enumerate(chain.tasks):
+        if bad & set(task.input_paths):
+            results.append(TaskResult(task.stage, task.seq_id, False, task.fingerprint, 0.0,
+                                      blocked=True, error="an upstream stage failed"))
+            bad.add(task.stage)
+            continue
+        t0 = time.perf_counter()
+        try:
+            load_plugins(task.plugins)
+            spec = get_stage(task.stage)
+            inputs = {name: passed[name] if name in passed else read_sequence(path, task.seq_id)
+                      for name, path in task.input_paths.items()}
+            seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw))
+            res, written = _write(task, seq, t0)
+            passed = {task.stage: as_read(seq, written, task.out_path)} \
+                if i + 1 < len(chain.tasks) else {}
+        except Exception as e:
+            res = _failed(task, e, t0)
+            bad.add(task.stage)
+        results.append(res)
+    return results
 
 
 def run_group_task(group_task: GroupTask) -> list[TaskResult]:
@@ -112,19 +150,23 @@ def run_group_task(group_task: GroupTask) -> list[TaskResult]:
     results = []
     for task in group_task.tasks:
         try:
-            results.append(_write(task, outputs[task.seq_id], t0))
+            results.append(_write(task, outputs[task.seq_id], t0)[0])
         except Exception as e:
             results.append(_failed(task, e, t0))
     return results
 
 
-def execute(task: Task | GroupTask) -> list[TaskResult]:
-    """Run a Task or a GroupTask (what the executors submit): the result of every shard."""
-    return run_group_task(task) if isinstance(task, GroupTask) else [run_task(task)]
+def execute(task: Task | GroupTask | ChainTask) -> list[TaskResult]:
+    """Run a Task, GroupTask or ChainTask (what the executors submit): the result of every
+    shard."""
+    if isinstance(task, GroupTask):
+        return run_group_task(task)
+    return run_chain_task(task if isinstance(task, ChainTask) else ChainTask((task,)))
 
 
-def _write(task: Task, seq, t0: float) -> TaskResult:
-    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard."""
+def _write(task: Task, seq, t0: float):
+    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard: (its TaskResult,
+    the :class:`~mhad_ext.shards.store.Written` record)."""
     if not isinstance(seq, Sequence) or seq.id != task.seq_id:
         raise TypeError(f"stage {task.stage} returned {type(seq).__name__} "
                         f"{getattr(seq, 'id', '')!r} for sequence {task.seq_id}")
@@ -132,11 +174,11 @@ def _write(task: Task, seq, t0: float) -> TaskResult:
     seq.fingerprint = task.fingerprint
     seq.attrs["_provenance"] = task.provenance
     # the engine fsyncs each stage folder once, before the manifest indexes the shard
-    hashes = write_shard(task.out_path, [seq], dataset=task.dataset,
-                         dataset_version=task.dataset_version, stage=task.stage,
-                         fsync_folder=False)
+    written = write_shard(task.out_path, [seq], dataset=task.dataset,
+                          dataset_version=task.dataset_version, stage=task.stage,
+                          fsync_folder=False)[seq.id]
     return result_of(seq, task.stage, Path(task.out_path), task.fingerprint,
-                     time.perf_counter() - t0, hashes[seq.id])
+                     time.perf_counter() - t0, written.content_hash), written
 
 
 def _failed(task: Task, e: Exception, t0: float) -> TaskResult:

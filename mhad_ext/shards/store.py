@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -140,10 +141,11 @@ def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
 
 
 def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
-                dataset_version: str, stage: str, fsync_folder: bool = True) -> dict[str, str]:
+                dataset_version: str, stage: str, fsync_folder: bool = True
+                ) -> dict[str, Written]:
     """Write ``sequences`` to the shard ``path`` atomically; refuses arrays that break the schema.
 
-    Returns {sequence id: :func:`content_hash` of its arrays}. ``fsync_folder=False``: the
+    Returns {sequence id: :class:`Written`}. ``fsync_folder=False``: the
     caller fsyncs the shard's folder itself before it relies on the rename (see
     :func:`mhad_ext.atomic.atomic_path`); the file's bytes are always fsynced before it.
     """
@@ -153,7 +155,7 @@ def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
             raise ShardError(f"sequence {seq.id} breaks the shard schema: " + "; ".join(problems),
                              path=path, fix="this is a bug in the stage that produced it; "
                              "please report it with the sequence id")
-    hashes = {}
+    written = {}
     with atomic_path(path, fsync_folder=fsync_folder) as tmp:
         with h5py.File(tmp, "w", track_order=True) as f:
             root = {"format_version": FORMAT_VERSION, "dataset": dataset,
@@ -161,14 +163,36 @@ def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
                     "mhad_ext_version": __version__}
             for k, v in root.items():
                 f.attrs[k] = v
-            groups = {}
             for seq in sequences:
-                group_attrs, dataset_attrs = _write_group(f, seq)
-                hashes[seq.id] = content_hash({k: np.asarray(v) for k, v in seq.arrays.items()})
-                groups[seq.id] = (group_attrs, dataset_attrs, hashes[seq.id])
+                meta, dataset_attrs = _write_group(f, seq)
+                written[seq.id] = Written(content_hash(
+                    {k: np.asarray(v) for k, v in seq.arrays.items()}), meta, dataset_attrs)
             f.attrs[INTEGRITY_ATTR] = integrity_of(
-                {k: _canonical_attr(v) for k, v in root.items()}, groups)
-    return hashes
+                {k: _canonical_attr(v) for k, v in root.items()},
+                {i: (w.meta, w.dataset_attrs, w.content_hash) for i, w in written.items()})
+    return written
+
+
+@dataclass(frozen=True)
+class Written:
+    """What :func:`write_shard` wrote of one sequence: the :func:`content_hash` of its arrays,
+    and its group's (``meta``, as :func:`group_meta` reads it) and datasets' attributes
+    ({dataset name: {attribute: value}}) as they read back."""
+
+    content_hash: str
+    meta: dict
+    dataset_attrs: dict
+
+
+def as_read(seq: Sequence, written: Written, path) -> Sequence:
+    """The Sequence ``read_sequence(path, seq.id)`` returns after :func:`write_shard` wrote
+    ``seq`` to ``path``, made without reading the file: from the attributes as written and
+    copies of the arrays, through the reader's own :func:`sequence_from`. The build engine
+    hands it to the next stage of a fused run (tests/test_engine.py checks both are equal)."""
+    arrays = {n: np.array(seq.arrays[n]) for n in sorted(seq.arrays)}   # HDF5's order
+    position_fields = position_fields_of(written.meta, f"/{seq.id}", path)
+    return sequence_from(seq.id, written.meta, arrays,
+                         _array_units(position_fields, written.dataset_attrs), Path(path))
 
 
 def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
@@ -402,13 +426,15 @@ def _read_group(g: h5py.Group, path: Path, fields) -> Sequence:
         raise ShardError(f"sequence {seq_id}: a chunk failed to read or its checksum failed ({e})",
                          path=path, fix="the shard is corrupt; rebuild it with `mhad_ext build`"
                          ) from None
-    array_units = {}
-    for n, d in dsets.items():
-        if n != "time_s" and n not in position_fields:
-            a = d.attrs
-            if "mask_of" not in a:
-                array_units[n] = _attr(a.get("units", "1"))
+    array_units = _array_units(position_fields, {n: d.attrs for n, d in dsets.items()})
     return sequence_from(seq_id, meta, arrays, array_units, path)
+
+
+def _array_units(position_fields, attrs_of: dict) -> dict[str, str]:
+    """{array name: unit} of the arrays but ``time_s``, the position fields and the masks,
+    from {array name: its dataset attributes} (h5py's, or a dict of them as written)."""
+    return {n: _attr(a.get("units", "1")) for n, a in attrs_of.items()
+            if n != "time_s" and n not in position_fields and "mask_of" not in a}
 
 
 # --- validation ------------------------------------------------------------------------------
