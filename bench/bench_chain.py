@@ -11,6 +11,7 @@ Writes bench/results/chain.json (or ``--json PATH``).
 
     python bench/bench_chain.py [--work DIR] [--workers 2] [--json PATH]
     python bench/bench_chain.py --work DIR --profile PROFILE.pstats   # serial, under cProfile
+    python bench/bench_chain.py --work DIR --phases    # serial, CPU and wall time per phase
 """
 from __future__ import annotations
 
@@ -143,6 +144,66 @@ def profile(work: Path, path: Path) -> None:
     pstats.Stats(str(path)).sort_stats("tottime").print_stats(30)
 
 
+PHASES = [  # (module, function, label): what each task and the driver spend their time on
+    ("mhad_ext.pipeline.task", "read_sequence", "read: upstream shards (open, attributes, inflate, fletcher32)"),
+    ("mhad_ext.pipeline.task", "as_read", "pass-through: the output handed on in memory"),
+    ("mhad_ext.shards.store", "_write_group", "write: group attributes + datasets (gzip, fletcher32)"),
+    ("mhad_ext.shards.store", "integrity_hash", "write: integrity sha256, attributes read back"),
+    ("mhad_ext.shards.store", "integrity_of", "write: integrity sha256 of the values written"),
+    ("mhad_ext.shards.store", "check_arrays", "write: schema check"),
+    ("mhad_ext.pipeline.task", "write_shard", "write: whole shard write (the lines above, fsync, rename)"),
+    ("mhad_ext.pipeline.task", "file_sha256", "result: sha256 of the file"),
+    ("mhad_ext.pipeline.task", "array_stats", "result: array statistics"),
+    ("os", "fsync", "fsync (shards, folders, manifest)"),
+    ("mhad_ext.pipeline.engine", "Build.make_plan", "driver: plan (fingerprints, sha256 of the inputs)"),
+    ("mhad_ext.shards.manifest", "Manifest.save", "driver: manifest.json saves"),
+]
+
+
+def phases(work: Path) -> None:
+    """Build the chain serially in this process with CPU and wall timers around the functions
+    of PHASES and each stage's compute (those missing in the code measured are left out)."""
+    import dataclasses
+    import importlib
+
+    from mhad_ext.pipeline import stage as stage_mod
+
+    pipe, raw, out = _paths(work)
+    mhad_ext.build(pipe, out=out, raw_root=raw, stage="estimate")        # loads the plugin
+    acc: dict[str, list] = {}
+
+    def timed(label, func):
+        def wrapper(*a, **k):
+            c, t = time.process_time(), time.perf_counter()
+            try:
+                return func(*a, **k)
+            finally:
+                x = acc.setdefault(label, [0.0, 0.0, 0])
+                x[0] += time.process_time() - c
+                x[1] += time.perf_counter() - t
+                x[2] += 1
+        return wrapper
+
+    for mod, name, label in PHASES:
+        owner = importlib.import_module(mod)
+        *path, attr = name.split(".")
+        for p in path:
+            owner = getattr(owner, p)
+        if hasattr(owner, attr):
+            setattr(owner, attr, timed(label, getattr(owner, attr)))
+    for s in CHAIN:
+        spec = stage_mod.REGISTRY[s]
+        stage_mod.REGISTRY[s] = dataclasses.replace(spec, compute=timed(f"compute: {s}",
+                                                                        spec.compute))
+        shutil.rmtree(out / "bench_chain" / "0.0.1" / s, ignore_errors=True)
+    c, t = time.process_time(), time.perf_counter()
+    mhad_ext.build(pipe, out=out, raw_root=raw, executor="serial")
+    print(f"serial chain: {time.process_time() - c:.1f} s CPU, {time.perf_counter() - t:.1f} s "
+          f"wall (load average {os.getloadavg()[0]:.1f})\n{'phase':62} CPU s  wall s   calls")
+    for label, (cpu_s, wall_s, n) in acc.items():
+        print(f"{label:62} {cpu_s:5.2f}  {wall_s:6.2f}  {n:6d}")
+
+
 def machine() -> dict:
     cpu = "unknown"
     for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -161,6 +222,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=HERE / "results" / "chain.json")
     ap.add_argument("--profile", type=Path, metavar="PSTATS",
                     help="instead: the chain serially under cProfile, stats written here")
+    ap.add_argument("--phases", action="store_true",
+                    help="instead: the chain serially, CPU and wall time per phase")
     ap.add_argument("--chain-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.chain_child:
@@ -170,8 +233,8 @@ def main() -> None:
         work = (a.work or Path(tmp)).resolve()
         os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])
         generation_s = prepare(work, a.workers)
-        if a.profile:
-            profile(work, a.profile)
+        if a.profile or a.phases:
+            profile(work, a.profile) if a.profile else phases(work)
             return
         run = subprocess.run([sys.executable, __file__, "--chain-child", "--work", str(work),
                               "--workers", str(a.workers)], capture_output=True, text=True)

@@ -65,6 +65,9 @@ def test_round_trip_keeps_units_names_parents_nan_and_mask(tmp_path):
         d = f["S01_A04_R02/positions"]
         assert d.attrs["units"] == "mm" and d.attrs["mask"] == "mask"
         assert d.compression == "gzip" and d.shuffle and d.fletcher32 and d.chunks[0] == 50
+        # arrays under MIN_GZIP_BYTES (4 kB) are not worth deflate's set-up: fletcher32 only
+        small = f["S01_A04_R02/R"]
+        assert small.compression is None and small.fletcher32 and small.chunks
         assert f.attrs["format_version"] == 1 and f.attrs["stage"] == "debias"
 
 

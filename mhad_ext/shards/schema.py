@@ -25,8 +25,9 @@ Group datasets
     A sample is missing exactly when its mask is False, and then all three coordinates are NaN.
     any other array: dataset attribute ``units`` says its unit ("1" if dimensionless).
 
-Storage: every dataset is chunked along time (first axis), gzip level 4 + shuffle + fletcher32,
-with HDF5 timestamps off so that the same arrays give the same bytes.
+Storage: every dataset is chunked along time (first axis) with fletcher32, gzip level 4 +
+shuffle when it holds at least MIN_GZIP_BYTES (4 kB), with HDF5 timestamps off so that the
+same arrays give the same bytes.
 """
 from __future__ import annotations
 
@@ -40,6 +41,9 @@ GROUP_ATTRS = ("fingerprint", "params", "provenance", "joint_names", "parents", 
                "units", "source", "primary", "reference", "position_fields", "attrs")
 CHUNK_FRAMES = 256
 GZIP_LEVEL = 4
+#: smaller arrays are stored without gzip (still with fletcher32): setting up deflate costs
+#: about 0.2 ms per dataset, more than such an array takes to write, for a few hundred bytes
+MIN_GZIP_BYTES = 4096
 
 
 def check_arrays(seq) -> list[str]:

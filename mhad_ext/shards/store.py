@@ -24,6 +24,7 @@ from .schema import (
     GROUP_ATTRS,
     GZIP_LEVEL,
     INTEGRITY_ATTR,
+    MIN_GZIP_BYTES,
     ROOT_ATTRS,
     check_arrays,
 )
@@ -219,9 +220,10 @@ def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
     dataset_attrs = {}
     for name in sorted(seq.arrays):
         a = np.asarray(seq.arrays[name])
-        d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), compression="gzip",
-                             compression_opts=GZIP_LEVEL, shuffle=True, fletcher32=True,
-                             track_times=False)
+        gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True} \
+            if a.nbytes >= MIN_GZIP_BYTES else {}
+        d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), fletcher32=True,
+                             track_times=False, **gzip)
         if name in seq.position_fields:
             da = {"units": "mm", "mask": mask_name(name, seq.primary)}
         elif name in masks:
