@@ -330,3 +330,31 @@ def test_public_build_is_imported_lazily():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+def test_a_failed_shard_write_in_a_fused_run_blocks_the_stages_after_it(toy, monkeypatch):
+    """toy_source → toy_scale → toy_shift run fused, their shards written by a thread while the
+    next stage computes: when the write of one sequence's toy_scale shard fails, its toy_shift
+    is blocked (not written), as after a failed computation, and the others are built."""
+    from mhad_ext.errors import ShardError
+    from mhad_ext.pipeline import task
+
+    pipe, raw, out = toy
+    real = task.write_shard
+
+    def failing_write(path, seqs, **kw):
+        if kw["stage"] == "toy_scale" and seqs[0].id == "seq02":
+            raise ShardError("disk full (test)", path=path, fix="free some space")
+        return real(path, seqs, **kw)
+    monkeypatch.setattr(task, "write_shard", failing_write)
+    s = build_dataset(pipe, raw, out).summaries
+    assert (s["toy_source"].done, s["toy_scale"].done, s["toy_scale"].failed) == (6, 5, 1)
+    assert (s["toy_shift"].done, s["toy_shift"].blocked) == (5, 1)
+    vdir = out / "toy" / "1.2.3"
+    assert not (vdir / "toy_scale" / "seq02.h5").exists()
+    assert not (vdir / "toy_shift" / "seq02.h5").exists()
+    assert Manifest.load(vdir).row("toy_scale", "seq02")["status"] == "failed"
+    monkeypatch.undo()
+    again = build_dataset(pipe, raw, out).summaries
+    assert (again["toy_scale"].done, again["toy_shift"].done) == (1, 1)
+    assert again["toy_shift"].skipped == 5

@@ -202,8 +202,8 @@ def test_as_read_equals_reading_the_shard_back(tmp_path):
     odd.array_units["hampel_replaced"] = "bool"
     for seq in (make_seq(), odd):
         path = tmp_path / f"{seq.id}.h5"
-        written = write_shard(path, [seq], dataset="d", dataset_version="0.1.0", stage="s")
-        fast, plain = as_read(seq, written[seq.id], path), read_sequence(path, seq.id)
+        write_shard(path, [seq], dataset="d", dataset_version="0.1.0", stage="s")
+        fast, plain = as_read(seq, path), read_sequence(path, seq.id)
         assert list(fast.arrays) == list(plain.arrays)
         for name, a in plain.arrays.items():
             assert fast.arrays[name].dtype == a.dtype and fast.arrays[name].flags.c_contiguous

@@ -81,7 +81,7 @@ class StageSummary:
     failed: int = 0
     blocked: int = 0
     frames: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0        # wall; of a fused run, its wall shared out by task time
     failures: list = field(default_factory=list)   # (seq_id, file, reason)
     notes: list = field(default_factory=list)      # the stage's own summary lines
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 import traceback
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,7 +59,8 @@ class ChainTask:
     (a fused run of the engine), computed in order by one worker. Each writes its shard as its
     own Task would, and hands its output to the next in memory, as the shard reads back
     (:func:`~mhad_ext.shards.store.as_read`), instead of the next reading it from the file.
-    A task whose input failed (or was blocked) is blocked: nothing written, ``blocked`` set."""
+    A task whose input failed (or was blocked) is blocked: nothing written, ``blocked`` set.
+    """
 
     tasks: tuple[Task, ...]
 
@@ -104,29 +106,65 @@ def run_task(task: Task) -> TaskResult:
 
 def run_chain_task(chain: ChainTask) -> list[TaskResult]:
     """Run the tasks of a :class:`ChainTask` in order; the result of each (never raises for
-    bad data)."""
-    results, passed, bad = [], {}, set()      # passed: {stage: its output, as read back}
-    for i, task in enumerate(chain.tasks):
-        if bad & set(task.input_paths):
-            results.append(TaskResult(task.stage, task.seq_id, False, task.fingerprint, 0.0,
-                                      blocked=True, error="an upstream stage failed"))
-            bad.add(task.stage)
-            continue
-        t0 = time.perf_counter()
-        try:
-            load_plugins(task.plugins)
-            spec = get_stage(task.stage)
-            inputs = {name: passed[name] if name in passed else read_sequence(path, task.seq_id)
-                      for name, path in task.input_paths.items()}
-            seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw))
-            res, written = _write(task, seq, t0)
-            passed = {task.stage: as_read(seq, written, task.out_path)} \
-                if i + 1 < len(chain.tasks) else {}
-        except Exception as e:
-            res = _failed(task, e, t0)
-            bad.add(task.stage)
-        results.append(res)
+    bad data).
+
+    Each shard is written by a thread of its own (one write at a time, in order) while the next
+    stage computes from the output handed on, so that waiting for the disk (the fsync before
+    the rename) overlaps computing. A write that fails blocks the stages after it, as a failed
+    computation does; the results are returned once every write is done.
+    """
+    results: list = [None] * len(chain.tasks)
+    bad: set[str] = set()            # stages of this chain that failed or were blocked
+    passed: dict = {}                # {stage: its output, as its shard reads back}
+    writer = ThreadPoolExecutor(max_workers=1) if len(chain.tasks) > 1 else None
+    writes = []
+    try:
+        for i, task in enumerate(chain.tasks):
+            if any(up in bad for up in task.input_paths):
+                results[i] = _blocked(task, bad)
+                continue
+            t0 = time.perf_counter()
+            try:
+                load_plugins(task.plugins)
+                spec = get_stage(task.stage)
+                inputs = {name: passed[name] if name in passed else
+                          read_sequence(path, task.seq_id)
+                          for name, path in task.input_paths.items()}
+                seq = _stamped(task, spec.compute(StageContext(
+                    task.seq_id, dict(task.params), inputs, task.raw)))
+                passed = {task.stage: as_read(seq, task.out_path)} \
+                    if i + 1 < len(chain.tasks) else {}
+            except Exception as e:
+                results[i] = _failed(task, e, t0)
+                bad.add(task.stage)
+                continue
+            if writer is None:
+                results[i] = _write_unless_blocked(task, seq, t0, bad)
+            else:
+                writes.append((i, writer.submit(_write_unless_blocked, task, seq, t0, bad)))
+        for i, future in writes:
+            results[i] = future.result()
+    finally:
+        if writer is not None:
+            writer.shutdown()
     return results
+
+
+def _blocked(task: Task, bad: set) -> TaskResult:
+    bad.add(task.stage)
+    return TaskResult(task.stage, task.seq_id, False, task.fingerprint, 0.0, blocked=True,
+                      error="an upstream stage failed")
+
+
+def _write_unless_blocked(task: Task, seq: Sequence, t0: float, bad: set) -> TaskResult:
+    """Write ``task``'s shard, unless an earlier write of its chain failed (then blocked)."""
+    if any(up in bad for up in task.input_paths):
+        return _blocked(task, bad)
+    try:
+        return _write(task, seq, t0)[0]
+    except Exception as e:
+        bad.add(task.stage)
+        return _failed(task, e, t0)
 
 
 def run_group_task(group_task: GroupTask) -> list[TaskResult]:
@@ -164,15 +202,22 @@ def execute(task: Task | GroupTask | ChainTask) -> list[TaskResult]:
     return run_chain_task(task if isinstance(task, ChainTask) else ChainTask((task,)))
 
 
-def _write(task: Task, seq, t0: float):
-    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard: (its TaskResult,
-    the :class:`~mhad_ext.shards.store.Written` record)."""
+def _stamped(task: Task, seq) -> Sequence:
+    """``seq``, the stage's output for ``task``, with the task's parameters, fingerprint and
+    provenance (TypeError if the stage returned something else)."""
     if not isinstance(seq, Sequence) or seq.id != task.seq_id:
         raise TypeError(f"stage {task.stage} returned {type(seq).__name__} "
                         f"{getattr(seq, 'id', '')!r} for sequence {task.seq_id}")
     seq.params = dict(task.params)
     seq.fingerprint = task.fingerprint
     seq.attrs["_provenance"] = task.provenance
+    return seq
+
+
+def _write(task: Task, seq, t0: float):
+    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard: (its TaskResult,
+    the :class:`~mhad_ext.shards.store.Written` record)."""
+    seq = _stamped(task, seq)
     # the engine fsyncs each stage folder once, before the manifest indexes the shard
     written = write_shard(task.out_path, [seq], dataset=task.dataset,
                           dataset_version=task.dataset_version, stage=task.stage,

@@ -185,21 +185,20 @@ class Written:
     dataset_attrs: dict
 
 
-def as_read(seq: Sequence, written: Written, path) -> Sequence:
-    """The Sequence ``read_sequence(path, seq.id)`` returns after :func:`write_shard` wrote
-    ``seq`` to ``path``, made without reading the file: from the attributes as written and
+def as_read(seq: Sequence, path) -> Sequence:
+    """The Sequence ``read_sequence(path, seq.id)`` returns once :func:`write_shard` wrote
+    ``seq`` to ``path``, made without the file: from the attributes the writer gives it and
     copies of the arrays, through the reader's own :func:`sequence_from`. The build engine
-    hands it to the next stage of a fused run (tests/test_engine.py checks both are equal)."""
+    hands it to the next stage of a fused run (tests/test_shards.py checks both are equal)."""
+    meta, dataset_attrs = _canonical_attributes(*_attributes(seq))
     arrays = {n: np.array(seq.arrays[n]) for n in sorted(seq.arrays)}   # HDF5's order
-    position_fields = position_fields_of(written.meta, f"/{seq.id}", path)
-    return sequence_from(seq.id, written.meta, arrays,
-                         _array_units(position_fields, written.dataset_attrs), Path(path))
+    position_fields = position_fields_of(meta, f"/{seq.id}", path)
+    return sequence_from(seq.id, meta, arrays, _array_units(position_fields, dataset_attrs),
+                         Path(path))
 
 
-def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
-    """Write one sequence's group; (its attributes, {dataset name: its attributes}) as
-    :func:`_canonical_attr` reads them back, for :func:`integrity_of`."""
-    g = f.create_group(seq.id)
+def _attributes(seq: Sequence) -> tuple[dict, dict[str, dict]]:
+    """The attributes a shard gives a sequence's group and each of its datasets (by name)."""
     group_attrs = {
         "fingerprint": seq.fingerprint,
         "params": json.dumps(seq.params, sort_keys=True),
@@ -211,31 +210,45 @@ def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
         "position_fields": json.dumps(list(seq.position_fields)),
         "attrs": json.dumps({k: v for k, v in seq.attrs.items() if k != "_provenance"},
                             sort_keys=True)}
+    masks = {mask_name(n, seq.primary): n for n in seq.position_fields}
+    dataset_attrs = {}
+    for name in sorted(seq.arrays):
+        if name in seq.position_fields:
+            dataset_attrs[name] = {"units": "mm", "mask": mask_name(name, seq.primary)}
+        elif name in masks:
+            dataset_attrs[name] = {"units": "bool", "mask_of": masks[name]}
+        elif name == "time_s":
+            dataset_attrs[name] = {"units": "s"}
+        else:
+            dataset_attrs[name] = {"units": seq.array_units[name]}
+    return group_attrs, dataset_attrs
+
+
+def _canonical_attributes(group_attrs: dict, dataset_attrs: dict) -> tuple[dict, dict]:
+    """:func:`_attributes` as they read back (:func:`_canonical_attr`)."""
+    return ({k: _canonical_attr(v) for k, v in group_attrs.items()},
+            {n: {k: _canonical_attr(v) for k, v in a.items()} for n, a in dataset_attrs.items()})
+
+
+def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
+    """Write one sequence's group; (its attributes, {dataset name: its attributes}) as
+    :func:`_canonical_attr` reads them back, for :func:`integrity_of`."""
+    g = f.create_group(seq.id)
+    group_attrs, dataset_attrs = _attributes(seq)
     for k, v in group_attrs.items():
         if k == "joint_names":
             g.attrs.create(k, v, dtype=_STR)
         else:
             g.attrs[k] = v
-    masks = {mask_name(n, seq.primary): n for n in seq.position_fields}
-    dataset_attrs = {}
-    for name in sorted(seq.arrays):
+    for name, attrs in dataset_attrs.items():
         a = np.asarray(seq.arrays[name])
         gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True} \
             if a.nbytes >= MIN_GZIP_BYTES else {}
         d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), fletcher32=True,
                              track_times=False, **gzip)
-        if name in seq.position_fields:
-            da = {"units": "mm", "mask": mask_name(name, seq.primary)}
-        elif name in masks:
-            da = {"units": "bool", "mask_of": masks[name]}
-        elif name == "time_s":
-            da = {"units": "s"}
-        else:
-            da = {"units": seq.array_units[name]}
-        for k, v in da.items():
+        for k, v in attrs.items():
             d.attrs[k] = v
-        dataset_attrs[name] = {k: _canonical_attr(v) for k, v in da.items()}
-    return {k: _canonical_attr(v) for k, v in group_attrs.items()}, dataset_attrs
+    return _canonical_attributes(group_attrs, dataset_attrs)
 
 
 # --- reading ---------------------------------------------------------------------------------
