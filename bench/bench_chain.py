@@ -173,13 +173,13 @@ def phases(work: Path) -> None:
     acc: dict[str, list] = {}
 
     def timed(label, func):
-        def wrapper(*a, **k):
-            c, t = time.process_time(), time.perf_counter()
+        def wrapper(*a, **k):            # CPU of this thread (shards are written by another)
+            c, t = time.thread_time(), time.perf_counter()
             try:
                 return func(*a, **k)
             finally:
                 x = acc.setdefault(label, [0.0, 0.0, 0])
-                x[0] += time.process_time() - c
+                x[0] += time.thread_time() - c
                 x[1] += time.perf_counter() - t
                 x[2] += 1
         return wrapper
