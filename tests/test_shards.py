@@ -65,6 +65,9 @@ def test_round_trip_keeps_units_names_parents_nan_and_mask(tmp_path):
         d = f["S01_A04_R02/positions"]
         assert d.attrs["units"] == "mm" and d.attrs["mask"] == "mask"
         assert d.compression == "gzip" and d.shuffle and d.fletcher32 and d.chunks[0] == 50
+        # arrays under MIN_GZIP_BYTES (4 kB) are not worth deflate's set-up: fletcher32 only
+        small = f["S01_A04_R02/R"]
+        assert small.compression is None and small.fletcher32 and small.chunks
         assert f.attrs["format_version"] == 1 and f.attrs["stage"] == "debias"
 
 
@@ -160,3 +163,52 @@ def test_manifest_paths_cannot_escape(tmp_path):
     (root / "manifest.json").write_text(json.dumps(man))
     with pytest.raises(ShardError, match="invalid sequence id"):
         Manifest.load(root)
+
+
+def test_written_integrity_hash_equals_the_one_read_back_from_the_file(tmp_path):
+    """The writer hashes the attribute values it writes (integrity_of), not the file read back
+    (integrity_hash, as validate does): both must agree on every kind of attribute, also for
+    non-ASCII text, an empty reference and source, several groups and JSON attrs."""
+    from mhad_ext.shards.schema import INTEGRITY_ATTR
+    from mhad_ext.shards.store import _read_group, integrity_hash
+
+    odd = make_seq("S02_A01_R01", frames=3, seed=1, reference=False)
+    odd.source, odd.axes = "Kinect Ü 2 – «test»", "Y up, mm; ∠ 0.5°"
+    odd.attrs = {"kinect": "K02", "nested": {"a": [1, 2.5, None, "x"]}, "_provenance": {"s": 1}}
+    empty = Sequence("S03_A01_R01", {"time_s": np.zeros(1), "positions": np.zeros((1, 1, 3),
+                     np.float32), "mask": np.ones((1, 1), bool)}, ("Ω",), (-1,), 480.0, source="")
+    for i, seqs in enumerate([[make_seq()], [odd], [make_seq(), odd, empty]]):
+        path = tmp_path / f"s{i}.h5"
+        hashes = write_shard(path, seqs, dataset="d é", dataset_version="0.1.0", stage="st")
+        assert {i: w.content_hash for i, w in hashes.items()} == {
+            s.id: content_hash(s.arrays) for s in seqs}
+        with h5py.File(path, "r") as f:
+            arrays = {g: _read_group(f[g], path, None).arrays for g in f.keys()}
+            assert f.attrs[INTEGRITY_ATTR] == integrity_hash(f, arrays.__getitem__)
+        assert validate_shard(path) == []
+
+
+def test_as_read_equals_reading_the_shard_back(tmp_path):
+    """The build engine hands a stage's output to the next stage of a fused run as
+    ``as_read`` makes it, not read from the shard: every field must equal read_sequence's."""
+    import dataclasses
+
+    from mhad_ext.shards.store import as_read
+
+    odd = make_seq("S02_A01_R01", frames=4, seed=2, reference=False)
+    odd.attrs = {"kinect": "K02", "t": (1, 2), "nested": {"x": [1.5, None]},
+                 "_provenance": {"stage": "s"}}
+    odd.arrays["hampel_replaced"] = np.zeros((4, 16, 3), bool)
+    odd.array_units["hampel_replaced"] = "bool"
+    for seq in (make_seq(), odd):
+        path = tmp_path / f"{seq.id}.h5"
+        write_shard(path, [seq], dataset="d", dataset_version="0.1.0", stage="s")
+        fast, plain = as_read(seq, path), read_sequence(path, seq.id)
+        assert list(fast.arrays) == list(plain.arrays)
+        for name, a in plain.arrays.items():
+            assert fast.arrays[name].dtype == a.dtype and fast.arrays[name].flags.c_contiguous
+            assert fast.arrays[name] is not seq.arrays[name]       # a copy, as a read is
+            np.testing.assert_array_equal(fast.arrays[name], a)
+        others = [f.name for f in dataclasses.fields(plain) if f.name != "arrays"]
+        assert {k: getattr(fast, k) for k in others} == {k: getattr(plain, k) for k in others}
+        assert "_provenance" in fast.attrs and type(fast.attrs.get("t", [])) is list   # JSON

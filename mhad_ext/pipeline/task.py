@@ -2,7 +2,8 @@
 
 Tasks are plain picklable records holding paths, never open HDF5 handles, so any executor
 (serial, local processes, Dask workers on other machines sharing the file system) can run them.
-The worker writes the shard atomically; only the driver writes the manifest. A
+The worker writes the shard atomically (the driver fsyncs the stage folder before its manifest
+indexes it); only the driver writes the manifest. A
 :class:`GroupTask` computes a stage declared with ``group_by`` once for a whole group and writes
 the shard of each member that needs it: each member's inputs are read once, not once per member.
 """
@@ -10,12 +11,20 @@ from __future__ import annotations
 
 import time
 import traceback
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import MhadExtError
 from ..sequence import Sequence
-from ..shards.store import array_stats, content_hash, file_sha256, read_sequence, write_shard
+from ..shards.store import (
+    array_stats,
+    as_read,
+    content_hash,
+    file_sha256,
+    read_sequence,
+    write_shard,
+)
 from .stage import RawInput, StageContext, get_stage, load_plugins
 
 
@@ -44,6 +53,18 @@ class GroupTask:
     member_paths: dict
 
 
+@dataclass(frozen=True)
+class ChainTask:
+    """The tasks of one sequence through consecutive stages that each read the stage before
+    (a fused run of the engine), computed in order by one worker. Each writes its shard as its
+    own Task would, and hands its output to the next in memory, as the shard reads back
+    (:func:`~mhad_ext.shards.store.as_read`), instead of the next reading it from the file.
+    A task whose input failed (or was blocked) is blocked: nothing written, ``blocked`` set.
+    """
+
+    tasks: tuple[Task, ...]
+
+
 @dataclass
 class TaskResult:
     stage: str
@@ -60,31 +81,89 @@ class TaskResult:
     meta: dict = field(default_factory=dict)
     error: str = ""
     error_path: str = ""
+    blocked: bool = False       # not run: an input failed earlier in its ChainTask
 
 
 META_KEYS = ("subject", "action", "repetition", "kinect")
 
 
 def result_of(seq: Sequence, stage: str, shard: Path, fingerprint: str,
-              seconds: float = 0.0) -> TaskResult:
-    """The manifest facts of a sequence just written to ``shard`` (hashes, stats, metrics)."""
+              seconds: float = 0.0, arrays_hash: str | None = None) -> TaskResult:
+    """The manifest facts of a sequence just written to ``shard`` (hashes, stats, metrics);
+    ``arrays_hash``: its :func:`content_hash`, when the writer computed it already."""
     return TaskResult(stage, seq.id, True, fingerprint, seconds, n_frames=seq.n_frames,
                       sha256=file_sha256(shard), size=shard.stat().st_size,
-                      content_hash=content_hash(seq.arrays), stats=array_stats(seq.arrays),
+                      content_hash=arrays_hash or content_hash(seq.arrays),
+                      stats=array_stats(seq.arrays),
                       metrics=seq.attrs.get("metrics", {}),
                       meta={k: seq.attrs[k] for k in META_KEYS if k in seq.attrs})
 
 
 def run_task(task: Task) -> TaskResult:
     """Compute and write one shard; never raises for bad data (the failure is returned)."""
-    t0 = time.perf_counter()
+    return run_chain_task(ChainTask((task,)))[0]
+
+
+def run_chain_task(chain: ChainTask) -> list[TaskResult]:
+    """Run the tasks of a :class:`ChainTask` in order; the result of each (never raises for
+    bad data).
+
+    Each shard is written by a thread of its own (one write at a time, in order) while the next
+    stage computes from the output handed on, so that waiting for the disk (the fsync before
+    the rename) overlaps computing. A write that fails blocks the stages after it, as a failed
+    computation does; the results are returned once every write is done.
+    """
+    results: list = [None] * len(chain.tasks)
+    bad: set[str] = set()            # stages of this chain that failed or were blocked
+    passed: dict = {}                # {stage: its output, as its shard reads back}
+    writer = ThreadPoolExecutor(max_workers=1) if len(chain.tasks) > 1 else None
+    writes = []
     try:
-        load_plugins(task.plugins)
-        spec = get_stage(task.stage)
-        inputs = {name: read_sequence(path, task.seq_id) for name, path in task.input_paths.items()}
-        seq = spec.compute(StageContext(task.seq_id, dict(task.params), inputs, task.raw))
-        return _write(task, seq, t0)
+        for i, task in enumerate(chain.tasks):
+            if any(up in bad for up in task.input_paths):
+                results[i] = _blocked(task, bad)
+                continue
+            t0 = time.perf_counter()
+            try:
+                load_plugins(task.plugins)
+                spec = get_stage(task.stage)
+                inputs = {name: passed[name] if name in passed else
+                          read_sequence(path, task.seq_id)
+                          for name, path in task.input_paths.items()}
+                seq = _stamped(task, spec.compute(StageContext(
+                    task.seq_id, dict(task.params), inputs, task.raw)))
+                passed = {task.stage: as_read(seq, task.out_path)} \
+                    if i + 1 < len(chain.tasks) else {}
+            except Exception as e:
+                results[i] = _failed(task, e, t0)
+                bad.add(task.stage)
+                continue
+            if writer is None:
+                results[i] = _write_unless_blocked(task, seq, t0, bad)
+            else:
+                writes.append((i, writer.submit(_write_unless_blocked, task, seq, t0, bad)))
+        for i, future in writes:
+            results[i] = future.result()
+    finally:
+        if writer is not None:
+            writer.shutdown()
+    return results
+
+
+def _blocked(task: Task, bad: set) -> TaskResult:
+    bad.add(task.stage)
+    return TaskResult(task.stage, task.seq_id, False, task.fingerprint, 0.0, blocked=True,
+                      error="an upstream stage failed")
+
+
+def _write_unless_blocked(task: Task, seq: Sequence, t0: float, bad: set) -> TaskResult:
+    """Write ``task``'s shard, unless an earlier write of its chain failed (then blocked)."""
+    if any(up in bad for up in task.input_paths):
+        return _blocked(task, bad)
+    try:
+        return _write(task, seq, t0)[0]
     except Exception as e:
+        bad.add(task.stage)
         return _failed(task, e, t0)
 
 
@@ -109,29 +188,42 @@ def run_group_task(group_task: GroupTask) -> list[TaskResult]:
     results = []
     for task in group_task.tasks:
         try:
-            results.append(_write(task, outputs[task.seq_id], t0))
+            results.append(_write(task, outputs[task.seq_id], t0)[0])
         except Exception as e:
             results.append(_failed(task, e, t0))
     return results
 
 
-def execute(task: Task | GroupTask) -> list[TaskResult]:
-    """Run a Task or a GroupTask (what the executors submit): the result of every shard."""
-    return run_group_task(task) if isinstance(task, GroupTask) else [run_task(task)]
+def execute(task: Task | GroupTask | ChainTask) -> list[TaskResult]:
+    """Run a Task, GroupTask or ChainTask (what the executors submit): the result of every
+    shard."""
+    if isinstance(task, GroupTask):
+        return run_group_task(task)
+    return run_chain_task(task if isinstance(task, ChainTask) else ChainTask((task,)))
 
 
-def _write(task: Task, seq, t0: float) -> TaskResult:
-    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard."""
+def _stamped(task: Task, seq) -> Sequence:
+    """``seq``, the stage's output for ``task``, with the task's parameters, fingerprint and
+    provenance (TypeError if the stage returned something else)."""
     if not isinstance(seq, Sequence) or seq.id != task.seq_id:
         raise TypeError(f"stage {task.stage} returned {type(seq).__name__} "
                         f"{getattr(seq, 'id', '')!r} for sequence {task.seq_id}")
     seq.params = dict(task.params)
     seq.fingerprint = task.fingerprint
     seq.attrs["_provenance"] = task.provenance
-    write_shard(task.out_path, [seq], dataset=task.dataset, dataset_version=task.dataset_version,
-                stage=task.stage)
+    return seq
+
+
+def _write(task: Task, seq, t0: float):
+    """Write ``seq``, the stage's output for ``task``, as ``task``'s shard: (its TaskResult,
+    the :class:`~mhad_ext.shards.store.Written` record)."""
+    seq = _stamped(task, seq)
+    # the engine fsyncs each stage folder once, before the manifest indexes the shard
+    written = write_shard(task.out_path, [seq], dataset=task.dataset,
+                          dataset_version=task.dataset_version, stage=task.stage,
+                          fsync_folder=False)[seq.id]
     return result_of(seq, task.stage, Path(task.out_path), task.fingerprint,
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, written.content_hash), written
 
 
 def _failed(task: Task, e: Exception, t0: float) -> TaskResult:
