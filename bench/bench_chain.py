@@ -23,12 +23,13 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+
+from timing import WorkerPeaks, vm_kib  # noqa: E402
 
 import mhad_ext  # noqa: E402
 
@@ -64,36 +65,6 @@ def prepare(work: Path, workers: int) -> float:
     for s in CHAIN:
         shutil.rmtree(out / "bench_chain" / "0.0.1" / s, ignore_errors=True)
     return time.perf_counter() - t0
-
-
-def vm_kib(pid: int | str, key: str) -> int:
-    """``key`` (VmHWM, VmRSS) of process ``pid`` in KiB from /proc, 0 if it is gone."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith(key + ":"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
-
-
-class WorkerPeaks(threading.Thread):
-    """Samples the VmHWM of every child process every ``period_s`` until stopped."""
-
-    def __init__(self, period_s: float = 0.2):
-        super().__init__(daemon=True)
-        self.period_s, self.peaks, self.stop = period_s, {}, threading.Event()
-
-    def run(self) -> None:
-        while not self.stop.is_set():
-            for task in Path("/proc/self/task").iterdir():
-                try:
-                    pids = (task / "children").read_text().split()
-                except OSError:
-                    continue
-                for pid in pids:
-                    self.peaks[pid] = max(self.peaks.get(pid, 0), vm_kib(pid, "VmHWM"))
-            self.stop.wait(self.period_s)
 
 
 def chain_child(work: Path, workers: int) -> dict:

@@ -42,7 +42,13 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from bench_load import DEFAULT_RELEASE, machine, replicate_release, rss_mb  # noqa: E402
+from bench_load import (  # noqa: E402
+    DEFAULT_RELEASE,
+    have_release,
+    machine,
+    replicate_release,
+    rss_mb,
+)
 
 RESULTS = HERE / "results" / "evaluate.json"
 TARGET_S = 300.0               # issue 14: under 5 minutes on 2 cores
@@ -80,28 +86,21 @@ def child(argv: list[str]) -> dict:
     and method table."""
     import contextlib
     import io
-    import threading
+
+    from timing import WorkerPeaks
 
     from mhad_ext.cli import main
 
     rss_before = rss_mb()
-    workers_peak: dict[int, float] = {}
-    stop = threading.Event()
-
-    def watch():                     # the workers' VmHWM, read while they live
-        while not stop.wait(0.5):
-            for pid in _descendants(os.getpid()):
-                workers_peak[pid] = max(workers_peak.get(pid, 0.0), _vm_hwm_mb(pid))
-
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
+    sampler = WorkerPeaks()
+    sampler.start()
     log = io.StringIO()
     t0, c0 = time.perf_counter(), os.times()
     with contextlib.redirect_stdout(log):
         rc = main(argv)
     wall, c1 = time.perf_counter() - t0, os.times()
-    stop.set()
-    watcher.join()
+    sampler.stop.set()
+    sampler.join()
     if rc:
         raise SystemExit(f"mhad_ext {' '.join(argv)} exited {rc}:\n{log.getvalue()}")
     return {"seconds": round(wall, 2),
@@ -109,32 +108,8 @@ def child(argv: list[str]) -> dict:
                                  + c1.children_user + c1.children_system
                                  - c0.children_user - c0.children_system, 2),
             "peak_rss_mb": round(rss_mb("VmHWM")), "rss_before_mb": round(rss_before),
-            "worker_peak_rss_mb": sorted(round(v) for v in workers_peak.values() if v > 0),
+            "worker_peak_rss_mb": sorted(round(v / 1024) for v in sampler.peaks.values() if v),
             "methods": method_table(log.getvalue())}
-
-
-def _descendants(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                kids = [int(k) for k in (task / "children").read_text().split()]
-            except OSError:
-                continue
-            out += kids
-            todo += kids
-    return out
-
-
-def _vm_hwm_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return 0.0
 
 
 def method_table(text: str) -> dict:
@@ -185,12 +160,8 @@ def main() -> None:
     import torch
     from timing import environment, write_results
 
-    if not (args.release / "Front-Facing").is_dir():
-        if args.release == DEFAULT_RELEASE:    # `make bench` away from the development machine
-            print(f"skipped: the release sample is not at {DEFAULT_RELEASE} (pass --release)")
-            return
-        raise SystemExit(f"{args.release}: not the authors' release (no Front-Facing/); pass "
-                         "the folder holding Front-Facing/ as --release")
+    if not have_release(args.release):
+        return
     args.work.mkdir(parents=True, exist_ok=True)
     info = prepare(args.release, args.work, args.sequences, args.ae_epochs, args.brace_epochs)
     start = machine()

@@ -65,6 +65,19 @@ TARGET_DF_S = 1.5
 
 
 # --- the data --------------------------------------------------------------------------------
+def have_release(release: Path) -> bool:
+    """True when ``release`` holds the authors' Front-Facing/ folder; False (and says so) for
+    the default place on a machine without the sample (``make bench`` elsewhere); else exits
+    with what to pass."""
+    if (release / "Front-Facing").is_dir():
+        return True
+    if release == DEFAULT_RELEASE:
+        print(f"skipped: the release sample is not at {DEFAULT_RELEASE} (pass --release)")
+        return False
+    raise SystemExit(f"{release}: not the authors' release (no Front-Facing/); pass the folder "
+                     "holding Front-Facing/ as --release")
+
+
 def replicate_release(src: Path, dst: Path, n_sequences: int) -> int:
     """Write the replicated front release tree (module docstring); returns its sequences."""
     from scipy.io import loadmat, savemat
@@ -311,12 +324,8 @@ def main() -> None:
 
     from mhad_ext.shards.pack import have_lz4
 
-    if not (args.release / "Front-Facing").is_dir():
-        if args.release == DEFAULT_RELEASE:    # `make bench` away from the development machine
-            print(f"skipped: the release sample is not at {DEFAULT_RELEASE} (pass --release)")
-            return
-        raise SystemExit(f"{args.release}: not the authors' release (no Front-Facing/); pass "
-                         "the folder holding Front-Facing/ as --release")
+    if not have_release(args.release):
+        return
     args.work.mkdir(parents=True, exist_ok=True)
     info = prepare(args.release, args.work, args.sequences)
     start_machine = machine()

@@ -6,6 +6,7 @@ import json
 import os
 import platform
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,3 +35,33 @@ def write_results(path: Path, report: dict) -> None:
     """``report`` as indented JSON at ``path`` (atomically), and say so."""
     write_text_atomic(path, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {path}")
+
+
+def vm_kib(pid: int | str, key: str) -> int:
+    """``key`` (VmHWM, VmRSS) of process ``pid`` in KiB from /proc, 0 if it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class WorkerPeaks(threading.Thread):
+    """Samples the VmHWM of every child process every ``period_s`` until stopped."""
+
+    def __init__(self, period_s: float = 0.2):
+        super().__init__(daemon=True)
+        self.period_s, self.peaks, self.stop = period_s, {}, threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            for task in Path("/proc/self/task").iterdir():
+                try:
+                    pids = (task / "children").read_text().split()
+                except OSError:
+                    continue
+                for pid in pids:
+                    self.peaks[pid] = max(self.peaks.get(pid, 0), vm_kib(pid, "VmHWM"))
+            self.stop.wait(self.period_s)
