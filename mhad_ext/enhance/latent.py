@@ -40,7 +40,10 @@ measured bones); the input is encoded at the same scale.
 and its gradient, about 5 ms for 1,000 frames on 2 CPU threads (8 ms on 1), so TKF-A of a
 1,000-frame MHAD16 sequence takes well under the 1 ms per frame target with the filter included
 (bench/bench_latent.py; the paper's MATLAB/GPU version took 180 ms per frame). A whole sequence
-is optimised as one batch (one code for the sequence, 256 × T/2 units), not frame by frame.
+is optimised as one batch (one code for the sequence, 256 × T/2 units), not frame by frame, and
+:func:`assisted_many` (what ``mhad_ext evaluate`` calls) optimises many short takes in one
+padded Adam loop, each on its own objective, because a step's fixed cost dominates a 200-frame
+take (issue 14: 0.3–0.4 ms per frame in a full evaluation instead of 1.15).
 Step size and count were chosen on the published front D-Mocap of subject 2 (11,917 frames)
 with a model trained on CMU + subject 2 mocap (experiments/eval_latent_published.py), never on
 subject 1. MPJPE there: raw 96.8 mm, AE only 95.9, TKF 79.3; TKF-A with 50 steps of lr 0.003 /
@@ -315,7 +318,9 @@ def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: 
         loss = ((((y - target) ** 2) * weight).sum(dim=(1, 2)) * to_mean).sum()
         if bone_term:
             vec = (model.std_mm * (diff @ y) + diff_mean) / scale              # (n, 3B, T') mm
-            length = vec.reshape(n, -1, 3, width).norm(dim=2)                  # (n, B, T')
+            sq = vec * vec                 # rows 3b + axis; norm() over that axis is 5x slower
+            # (a floor of 1e-6 mm keeps the gradient of a zero-length bone finite)
+            length = (sq[:, 0::3] + sq[:, 1::3] + sq[:, 2::3]).clamp_min(1e-12).sqrt()
             bones = (((length - lengths) ** 2) * in_take).sum(dim=(1, 2)) * per_mean
             loss = loss + bone_weight * bones.sum()
         loss.backward()
