@@ -41,13 +41,16 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data" / "cmu" / "asf_amc"
+# the folds, grids and CMU samples of the paper's CMU experiment (one definition)
+from eval_latent_cmu import (  # noqa: E402
+    C_GRID,
+    FOLDS,
+    Q_GRID_MM2_S3,
+    R_GRID_DROPOUT_MM2,
+    SHARED,
+)
+
 CONDITIONS = ("awgn70", "awgn100", "dropout25", "dropout50")
-FOLDS = ({"cmu_01_01", "cmu_02_01", "cmu_charleston1", "cmu_pirouette"},
-         {"cmu_11_01", "cmu_backflip", "cmu_charleston2", "cmu_lambada"})
-Q_GRID_MM2_S3 = (1e6, 3e6, 1e7, 3e7)
-C_GRID = (0.05, 1.0, 2.0, 5.0)
-R_GRID_DROPOUT_MM2 = (100.0, 1600.0)
 WANTED = ("raw", "ae", "ae-tkf-root", "kf", "tkf", "tkf-paper", "tkf-centred", "kf-a", "tkf-a",
           "tkf-r", "tkf-r-keep")
 """The methods of the table, in order; those a checkout does not register are left out."""

@@ -480,7 +480,7 @@ def test_a_method_with_a_many_function_runs_once_for_many_sequences(tmp_path):
     ctxs = [MethodContext(30.0, MHAD16) for _ in xs]
     runs = run_methods_many(xs, masks, ctxs, ["raw", "test-gain"], extra={"test-gain": m})
     assert calls == [3]
-    for x, mask, ctx, (outputs, seconds, skipped) in zip(xs, masks, ctxs, runs):
+    for x, mask, ctx, (outputs, _, skipped) in zip(xs, masks, ctxs, runs):
         plain, _, _ = run_methods(x, mask, ctx, ["raw", "test-gain"], extra={"test-gain": m})
         assert outputs.keys() == plain.keys() == {"raw", "test-gain"} and not skipped
         np.testing.assert_array_equal(outputs["test-gain"], plain["test-gain"])
@@ -508,7 +508,7 @@ def test_workers_give_the_same_report_as_one_process(tmp_path, monkeypatch):
     every score, is the one of the serial run (these methods are numpy only, so exactly); a
     method that cannot be sent to a worker is refused by name before anything runs."""
     import mhad_ext.evaluation.run as run
-    from mhad_ext.errors import ConfigError
+    from mhad_ext.errors import ConfigError, MhadExtError
     from mhad_ext.evaluation import Method
 
     monkeypatch.setattr(run, "CHUNK_FRAMES", 200)          # 4 chunks of 2 sequences
@@ -527,3 +527,16 @@ def test_workers_give_the_same_report_as_one_process(tmp_path, monkeypatch):
         evaluate_dataset(ds, methods=("raw", "test-local"), out_dir=tmp_path / "three",
                          extra_methods={"test-local": local}, workers=2, log=lambda *a: None)
     assert not (tmp_path / "three").exists()
+    # a worker that dies (here it exits; in life, killed out of memory) is said so, with the fix
+    dies = Method("test-dies", _exit_worker, "kills its process", in_paper=False)
+    with pytest.raises(MhadExtError, match="worker process of evaluate .* died") as e:
+        evaluate_dataset(ds, methods=("raw", "test-dies"), out_dir=tmp_path / "four",
+                         extra_methods={"test-dies": dies}, workers=2, log=lambda *a: None)
+    assert "--workers 1" in str(e.value) and not (tmp_path / "four").exists()
+
+
+def _exit_worker(x, mask, ctx):
+    """A method that ends its (worker) process at once, as the system's OOM killer would."""
+    import os
+
+    os._exit(1)

@@ -299,7 +299,11 @@ def test_mean_speed_skips_missing_frames():
 
 def test_the_written_out_norm_and_finiteness_are_numpys_bit_for_bit():
     """norm_mm and finite_points replace numpy's reductions over the last axis for speed
-    (issue 14); they must give the same bits, also on views and with NaN and inf."""
+    (issue 14); they must give the same bits, also on views and with NaN and inf. This holds on
+    any CPU, not only where it was recorded: both sides square with the same IEEE double
+    multiplications and add the three squares left to right (numpy's reduction over 3 elements
+    does not pair them), so no last bit can differ; a numpy that changed that order would fail
+    here, and the scores would then move by about 1e-13 mm."""
     from mhad_ext.metrics import finite_points, norm_mm
 
     rng = np.random.default_rng(3)

@@ -243,13 +243,18 @@ def test_a_stale_pack_is_bypassed_with_how_to_refresh_it(dataset):
     assert_same(read_sequence(shard), ds["S02_A03_R02"])
 
 
+def _flip_byte(path, dataset_name: str, at: int) -> None:
+    """Invert byte ``at`` of the first chunk of ``dataset_name`` in the HDF5 file ``path``."""
+    with h5py.File(path, "r") as f:
+        offset = f[dataset_name].id.get_chunk_info(0).byte_offset
+    data = bytearray(path.read_bytes())
+    data[offset + at] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
 def test_a_flipped_byte_in_a_pack_fails_its_checksum(dataset):
     path = write_pack(dataset, compression="none").path
-    with h5py.File(path, "r") as f:
-        offset = f["arrays/positions"].id.get_chunk_info(0).byte_offset
-    data = bytearray(path.read_bytes())
-    data[offset + 100] ^= 0xFF
-    path.write_bytes(bytes(data))
+    _flip_byte(path, "arrays/positions", 100)
     ds = open_dataset(dataset)
     assert ds.pack is not None                  # the index is intact, so the pack is used ...
     with pytest.raises(ShardError, match="checksum") as e:
@@ -260,11 +265,7 @@ def test_a_flipped_byte_in_a_pack_fails_its_checksum(dataset):
 
 def test_a_damaged_pack_index_is_refused_and_the_shards_read(dataset):
     path = write_pack(dataset, compression="none").path
-    with h5py.File(path, "r") as f:
-        offset = f["index"].id.get_chunk_info(0).byte_offset
-    data = bytearray(path.read_bytes())
-    data[offset + 10] ^= 0xFF
-    path.write_bytes(bytes(data))
+    _flip_byte(path, "index", 10)
     with pytest.warns(PackWarning, match="index failed to read or its checksum failed"):
         ds = open_dataset(dataset)
     assert ds.pack is None and len(list(ds)) == len(SEQS)

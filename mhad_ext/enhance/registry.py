@@ -13,6 +13,7 @@ sees the reference.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
 import time
 from dataclasses import dataclass, field
@@ -180,8 +181,6 @@ class MethodContext:
     def once(self, what: str, x, mask, compute: Callable, *key):
         """``compute()``, computed once for this input (its values and mask) and ``key``, e.g.
         a quantity several methods derive from the same sequence with the same parameters."""
-        import hashlib
-
         digest = hashlib.blake2b(np.ascontiguousarray(x).tobytes(), digest_size=16)
         if mask is not None:
             digest.update(np.ascontiguousarray(mask).tobytes())

@@ -99,8 +99,9 @@ def _in_workers(chunks, spec, skeleton, model_sets, methods, extra, workers: int
     import multiprocessing
     import pickle
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    from ..errors import ConfigError
+    from ..errors import ConfigError, MhadExtError
 
     try:
         pickle.dumps(extra)
@@ -119,9 +120,16 @@ def _in_workers(chunks, spec, skeleton, model_sets, methods, extra, workers: int
         bar.set_postfix_str(f"{len(kept)} chunks of about {CHUNK_FRAMES:,} frames, "
                             f"{workers} workers")
         runs = {}
-        for f in as_completed(futures):
-            runs[futures[f]] = f.result()
-            bar.update(len(kept[futures[f]]))
+        try:
+            for f in as_completed(futures):
+                runs[futures[f]] = f.result()
+                bar.update(len(kept[futures[f]]))
+        except BrokenProcessPool as e:
+            raise MhadExtError(f"a worker process of evaluate (workers={workers}) died before "
+                               f"its chunk was done ({e}); no report was written",
+                               fix="run again with fewer workers (e.g. --workers 1): a worker "
+                               "the system kills is most often out of memory, and each holds "
+                               "the models and about 8,000 frames") from None
     return [(c, runs[i]) for i, c in enumerate(kept)]
 
 
@@ -163,8 +171,9 @@ def evaluate_dataset(path, *, stage=None, methods=DEFAULT_METHODS, models=None,
     labelled "(paper protocol)" and are not a method a user without mocap can run).
 
     ``workers``: processes that run the methods (chunks of :data:`CHUNK_FRAMES` frames each,
-    one PyTorch thread per process; the outputs are the same as with 1, where PyTorch uses its
-    default threads). ``extra_methods`` must then be picklable (module-level functions).
+    one PyTorch thread per process). The numpy methods' outputs are the same as with 1; the
+    PyTorch methods' differ by float32 rounding (about 1e-4 mm), as PyTorch's own thread count
+    regroups their sums. ``extra_methods`` must then be picklable (module-level functions).
 
     Returns {"results", "skipped", "out_dir", "condition", "per_subject", "fold_models"}.
     """
