@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -175,10 +176,12 @@ def test_a_method_without_its_model_is_skipped_and_the_figures_draw_what_exists(
     ds = noisy_dataset(tmp_path / "v", n=2, frames=90)
     assert main(["evaluate", str(ds), "--methods", "ae", "--out", str(tmp_path / "rep")]) == 0
     out = capsys.readouterr().out
-    assert "skipped ae: needs a trained ae model" in out
+    # without PyTorch (a plain `make test`) the reason names that first
+    why = r"(needs PyTorch: `make install TORCH_SPEC=[^`]+`, then )?needs a trained ae model"
+    assert re.search("skipped ae: " + why, out), out
     assert "time per method: no method ran" in out
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "| ae | skipped: needs a trained ae model" in md and "No method produced" in md
+    assert re.search(r"\| ae \| skipped: " + why, md) and "No method produced" in md
     figures = tmp_path / "rep" / "figures"
     assert sorted(p.name for p in figures.iterdir()) == ["skeletons.png", "trajectory.png"]
     rep = json.loads((tmp_path / "rep" / "report.json").read_text())

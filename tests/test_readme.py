@@ -98,11 +98,24 @@ def test_readme_command_runs_as_written(argv, checkout, monkeypatch, capsys):
         assert not re.search(r"\d+ (stale|missing|failed)", out), out
 
 
-def test_readme_python_runs_and_yields_windows(checkout, monkeypatch):
+def _needs_torch(code: str) -> bool:
+    """A README block that imports PyTorch (the README says it needs it)."""
+    return re.search(r"^\s*(from|import) (torch|mhad_ext\.torch)\b", code, re.M) is not None
+
+
+def _run_use_blocks(checkout, monkeypatch, with_torch: bool) -> dict:
     monkeypatch.chdir(checkout)
     ns: dict = {}                        # one namespace: later blocks build on earlier ones
     for code in blocks(section("Use"), "python"):
-        exec(compile(code, "README.md", "exec"), ns)
+        if with_torch or not _needs_torch(code):
+            exec(compile(code, "README.md", "exec"), ns)
+    return ns
+
+
+def test_readme_python_runs_and_yields_windows(checkout, monkeypatch):
+    """The Use section's Python, without the blocks that need PyTorch (a plain `make test`
+    has none); those run in the next test."""
+    ns = _run_use_blocks(checkout, monkeypatch, with_torch=False)
     # the loop `for window in ds.windows(240, step=120)` ran at least once
     assert "window" in ns, "ds.windows(...) of the README yields no window on the default build"
     assert ns["window"].shape == (240, 16, 3) and ns["window"].dtype == np.float32
@@ -110,6 +123,14 @@ def test_readme_python_runs_and_yields_windows(checkout, monkeypatch):
     frames = [len(seq.time_s) for seq in ns["ds"]]
     assert sum(1 for _ in ns["ds"].windows(240, step=120)) == sum(
         (n - 240) // 120 + 1 for n in frames if n >= 240) >= 3
+
+
+def test_readme_pytorch_block_runs_and_batches_windows(checkout, monkeypatch):
+    pytest.importorskip("torch", reason="the README's PyTorch block needs the [enhance] extra")
+    ns = _run_use_blocks(checkout, monkeypatch, with_torch=True)
+    assert sum(_needs_torch(c) for c in blocks(section("Use"), "python")) >= 1
+    assert tuple(ns["batch"]["positions"].shape) == (8, 30, 16, 3)
+    assert tuple(ns["batch"]["positions_mask"].shape) == (8, 30, 16)
 
 
 def test_the_synopsis_names_existing_commands_and_options():
