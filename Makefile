@@ -21,8 +21,10 @@ install: system-deps $(VENV)/.installed
 	$(if $(TORCH_SPEC),$(PY) -m pip install -q $(TORCH_SPEC),)
 
 # Open3D (the synthetic renderer) needs libusb-1.0 at import time.
+# ldconfig lives in /sbin, which a minimal PATH (env -i, cron, CI) leaves out
+LDCONFIG := $(or $(shell command -v ldconfig 2>/dev/null),/sbin/ldconfig)
 system-deps:
-	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	@if ! $(LDCONFIG) -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
 	  if [ "$$(id -u)" = 0 ]; then \
 	    echo "installing libusb-1.0-0 (needed by open3d)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
