@@ -212,3 +212,64 @@ def test_as_read_equals_reading_the_shard_back(tmp_path):
         others = [f.name for f in dataclasses.fields(plain) if f.name != "arrays"]
         assert {k: getattr(fast, k) for k in others} == {k: getattr(plain, k) for k in others}
         assert "_provenance" in fast.attrs and type(fast.attrs.get("t", [])) is list   # JSON
+
+
+def _write_with_h5py_high_level(path, seqs, *, dataset, dataset_version, stage, integrity):
+    """The shard writer as it was before the low-level one (h5py's high-level API, the plain
+    path), given the integrity hash to store."""
+    from mhad_ext import __version__
+    from mhad_ext.shards.schema import FORMAT_VERSION, GZIP_LEVEL, INTEGRITY_ATTR, MIN_GZIP_BYTES
+    from mhad_ext.shards.store import _attributes, _chunks
+
+    def write_group(f, seq):             # a function of its own: g and d close on return
+        g = f.create_group(seq.id)
+        group_attrs, dataset_attrs = _attributes(seq)
+        for k, v in group_attrs.items():
+            if k == "joint_names":
+                g.attrs.create(k, v, dtype=h5py.string_dtype())
+            else:
+                g.attrs[k] = v
+        for name, attrs in dataset_attrs.items():
+            a = np.asarray(seq.arrays[name])
+            gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True} \
+                if a.nbytes >= MIN_GZIP_BYTES else {}
+            d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), fletcher32=True,
+                                 track_times=False, **gzip)
+            for k, v in attrs.items():
+                d.attrs[k] = v
+
+    with h5py.File(path, "w", track_order=True) as f:
+        for k, v in {"format_version": FORMAT_VERSION, "dataset": dataset,
+                     "dataset_version": dataset_version, "stage": stage,
+                     "mhad_ext_version": __version__}.items():
+            f.attrs[k] = v
+        for seq in seqs:
+            write_group(f, seq)
+        f.attrs[INTEGRITY_ATTR] = integrity
+
+
+def test_the_low_level_writer_writes_the_bytes_of_h5pys_high_level_api(tmp_path):
+    """The writer goes through h5py's low-level API for speed; the files must be byte for byte
+    those of the high-level calls it replaces (so shard sha256s, and the committed manifest,
+    do not change). This holds on any machine: both write the same arrays with the same
+    HDF5 library. Covers: several chunks and gzip, small unzipped arrays, int64 / float64 /
+    bool arrays, non-ASCII text, an empty reference and source, several groups."""
+    from mhad_ext.shards.schema import INTEGRITY_ATTR
+
+    long = make_seq("S04_A02_R03", frames=700, seed=3)
+    long.arrays["mocap_frame"] = np.arange(700, dtype=np.int64) * 16
+    long.arrays["hampel_replaced"] = np.zeros((700, 16, 3), bool)
+    long.array_units.update(mocap_frame="frame", hampel_replaced="bool")
+    odd = make_seq("S02_A01_R01", frames=3, seed=1, reference=False)
+    odd.source, odd.axes = "Kinect Ü 2 – «test»", "Y up, mm; ∠ 0.5°"
+    odd.attrs = {"kinect": "K02", "nested": {"a": [1, 2.5, None, "x"]}, "_provenance": {"s": 1}}
+    empty = Sequence("S03_A01_R01", {"time_s": np.zeros(1), "positions": np.zeros((1, 1, 3),
+                     np.float32), "mask": np.ones((1, 1), bool)}, ("Ω",), (-1,), 480.0, source="")
+    for i, seqs in enumerate([[make_seq()], [long], [odd], [make_seq(), odd, empty]]):
+        fast, plain = tmp_path / f"fast{i}.h5", tmp_path / f"plain{i}.h5"
+        write_shard(fast, seqs, dataset="d é", dataset_version="0.1.0", stage="st")
+        with h5py.File(fast, "r") as f:
+            integrity = f.attrs[INTEGRITY_ATTR]
+        _write_with_h5py_high_level(plain, seqs, dataset="d é", dataset_version="0.1.0",
+                                    stage="st", integrity=integrity)
+        assert fast.read_bytes() == plain.read_bytes(), f"case {i}"

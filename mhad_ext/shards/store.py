@@ -13,6 +13,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from h5py import h5a, h5d, h5g, h5p, h5s, h5t
 
 from .._version import __version__
 from ..atomic import atomic_path, write_text_atomic  # noqa: F401 (re-exported)
@@ -163,14 +164,14 @@ def write_shard(path: str | Path, sequences: list[Sequence], *, dataset: str,
                     "dataset_version": dataset_version, "stage": stage,
                     "mhad_ext_version": __version__}
             for k, v in root.items():
-                f.attrs[k] = v
+                _set_attr(f.id, k, v)
             for seq in sequences:
                 meta, dataset_attrs = _write_group(f, seq)
                 written[seq.id] = Written(content_hash(
                     {k: np.asarray(v) for k, v in seq.arrays.items()}), meta, dataset_attrs)
-            f.attrs[INTEGRITY_ATTR] = integrity_of(
+            _set_attr(f.id, INTEGRITY_ATTR, integrity_of(
                 {k: _canonical_attr(v) for k, v in root.items()},
-                {i: (w.meta, w.dataset_attrs, w.content_hash) for i, w in written.items()})
+                {i: (w.meta, w.dataset_attrs, w.content_hash) for i, w in written.items()}))
     return written
 
 
@@ -232,23 +233,111 @@ def _canonical_attributes(group_attrs: dict, dataset_attrs: dict) -> tuple[dict,
 
 def _write_group(f: h5py.File, seq: Sequence) -> tuple[dict, dict[str, dict]]:
     """Write one sequence's group; (its attributes, {dataset name: its attributes}) as
-    :func:`_canonical_attr` reads them back, for :func:`integrity_of`."""
-    g = f.create_group(seq.id)
+    :func:`_canonical_attr` reads them back, for :func:`integrity_of`.
+
+    Written through h5py's low-level API: the high-level one costs about as much Python per
+    object as HDF5 spends on it, and a shard has some 40 of them. The calls, their property
+    lists and their order are those of ``g.create_dataset(...)`` and ``obj.attrs[k] = v``
+    (which releases the previous dataset only once the next is written), so the bytes are
+    the same (tests/test_shards.py compares them with the high-level writer's).
+    """
+    gid = h5g.create(f.id, seq.id.encode(), lcpl=_LCPL, gcpl=_GCPL)
     group_attrs, dataset_attrs = _attributes(seq)
     for k, v in group_attrs.items():
-        if k == "joint_names":
-            g.attrs.create(k, v, dtype=_STR)
-        else:
-            g.attrs[k] = v
+        _set_attr(gid, k, v)
+    previous = None
     for name, attrs in dataset_attrs.items():
-        a = np.asarray(seq.arrays[name])
-        gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True} \
-            if a.nbytes >= MIN_GZIP_BYTES else {}
-        d = g.create_dataset(name, data=a, chunks=_chunks(a.shape), fletcher32=True,
-                             track_times=False, **gzip)
+        a = np.ascontiguousarray(seq.arrays[name])
+        did = h5d.create(gid, name.encode(), _h5type(a.dtype), h5s.create_simple(a.shape),
+                         dcpl=_dcpl(a), lcpl=_LCPL)
+        did.write(h5s.ALL, h5s.ALL, a)
+        previous = None                 # noqa: F841 (closes the dataset before this one)
         for k, v in attrs.items():
-            d.attrs[k] = v
+            _set_attr(did, k, v)
+        previous = did                  # noqa: F841
+    previous = did = None
     return _canonical_attributes(group_attrs, dataset_attrs)
+
+
+# --- low-level HDF5 writes: the objects of h5py's high-level API, without its overhead ----
+_LCPL = h5p.create(h5p.LINK_CREATE)        # h5py's: intermediate groups, ASCII names
+_LCPL.set_create_intermediate_group(True)
+_LCPL.set_char_encoding(h5t.CSET_ASCII)
+_GCPL = h5p.create(h5p.GROUP_CREATE)       # create_group(): no timestamps, no creation order
+_GCPL.set_obj_track_times(False)
+_SCALAR = h5s.create(h5s.SCALAR)
+_VSTR_FILE = h5t.py_create(_STR, logical=True)      # variable-length UTF-8 string
+_VSTR_MEM = h5t.py_create(_STR)
+_H5TYPES: dict = {}
+
+
+def _h5type(dtype: np.dtype):
+    """The HDF5 file type h5py gives a numpy dtype (cached: each costs a few µs)."""
+    t = _H5TYPES.get(dtype)
+    if t is None:
+        t = _H5TYPES[dtype] = h5t.py_create(dtype, logical=True)
+    return t
+
+
+def _dcpl(a: np.ndarray):
+    """The dataset creation properties of a shard array: chunked along time, fletcher32,
+    gzip + shuffle from MIN_GZIP_BYTES, no timestamps (the schema's storage rules)."""
+    dcpl = h5p.create(h5p.DATASET_CREATE)
+    dcpl.set_chunk(_chunks(a.shape))
+    if a.nbytes >= MIN_GZIP_BYTES:
+        dcpl.set_shuffle()
+        dcpl.set_deflate(GZIP_LEVEL)
+    dcpl.set_fletcher32()
+    dcpl.set_obj_track_times(False)
+    return dcpl
+
+
+def _set_attr(oid, name: str, value) -> None:
+    """Create the attribute ``name`` of the object ``oid`` as ``obj.attrs[name] = value``
+    does for the values a shard holds: a str, a list of str, a number or a numeric array."""
+    if isinstance(value, str):
+        space, data = _SCALAR, np.array(value, dtype=_STR)
+    elif isinstance(value, (list, tuple)):
+        data = np.array(value, dtype=_STR)
+        space = h5s.create_simple(data.shape)
+    else:
+        data = np.asarray(value)
+        space = _SCALAR if data.ndim == 0 else h5s.create_simple(data.shape)
+    if data.dtype == _STR:
+        ftype, mtype = _VSTR_FILE, _VSTR_MEM
+    else:
+        data = np.ascontiguousarray(data)
+        ftype, mtype = _h5type(data.dtype), h5t.py_create(data.dtype)
+    attr = h5a.create(oid, name.encode(), ftype, space)
+    try:
+        attr.write(data, mtype=mtype)
+    finally:
+        attr.close()
+
+
+def _read_attr(oid, name: str):
+    """The attribute ``name`` of the object ``oid`` as :func:`_canonical_attr` gives
+    ``obj.attrs[name]`` (read as h5py's high-level API reads it, without its overhead);
+    KeyError if it is missing. An attribute without a value (an empty dataspace) is None."""
+    try:
+        attr = h5a.open(oid, name.encode())
+    except KeyError:
+        raise KeyError(f"no attribute {name}") from None
+    shape, dtype = attr.shape, attr.dtype
+    if shape is None:
+        return None
+    mtype = h5t.py_create(dtype)
+    if dtype.subdtype is not None:              # a top-level array type, as h5py reads it
+        dtype, sub = dtype.subdtype
+        shape = shape + sub
+    value = np.zeros(shape, dtype=dtype)
+    attr.read(value, mtype=mtype)
+    info = h5t.check_string_dtype(dtype)
+    if info is not None and info.length is None:       # variable-length strings: bytes -> str
+        decoded = [b.decode("utf-8", "surrogateescape") for b in value.flat]
+        return decoded[0] if value.ndim == 0 else \
+            _canonical_attr(np.array(decoded, dtype=object).reshape(value.shape))
+    return _canonical_attr(value[()] if value.ndim == 0 else value)
 
 
 # --- reading ---------------------------------------------------------------------------------
@@ -278,13 +367,12 @@ def check_header(f: h5py.File, path) -> None:
     Only ``format_version`` is read (the others are looked up by name only): readers open one
     shard per sequence, and every attribute read costs about as much as the data of a sequence.
     """
-    present = set(f.attrs.keys())
-    missing = [a for a in ROOT_ATTRS if a not in present]
+    missing = [a for a in ROOT_ATTRS if not h5a.exists(f.id, a.encode())]
     if missing:
         raise ShardError(f"not an mhad_ext shard: root attributes {missing} missing", path=path,
                          fix="open files written by mhad_ext (or import foreign data with "
                          "`mhad_ext import-published`)")
-    version = int(f.attrs["format_version"])
+    version = int(_read_attr(f.id, "format_version"))
     if version != FORMAT_VERSION:
         newer = version > FORMAT_VERSION
         raise FormatVersionError(
@@ -370,13 +458,13 @@ def group_meta(g: h5py.Group, path) -> dict:
     consolidated pack (``shards/pack.py``) stores exactly this, so both read paths build their
     Sequences with :func:`sequence_from`.
     """
-    present = set(g.attrs.keys())
-    missing = [a for a in GROUP_ATTRS if a not in present]
+    gid = g.id
+    missing = [a for a in GROUP_ATTRS if not h5a.exists(gid, a.encode())]
     if missing:
         raise ShardError(f"group {g.name} lacks attributes {missing}", path=path,
                          fix="the shard is corrupt or from another tool; rebuild it with "
                          "`mhad_ext build`")
-    return {a: _canonical_attr(g.attrs[a]) for a in GROUP_ATTRS}
+    return {a: _read_attr(gid, a) for a in GROUP_ATTRS}
 
 
 def position_fields_of(meta: dict, group: str, path) -> tuple[str, ...]:
@@ -433,16 +521,22 @@ def _read_group(g: h5py.Group, path: Path, fields) -> Sequence:
     meta = group_meta(g, path)
     seq_id = check_sequence_id(g.name.strip("/"))
     position_fields = position_fields_of(meta, g.name, path)
-    names = wanted_arrays(list(g.keys()), meta, fields, seq_id, path)
+    gid = g.id
+    names = wanted_arrays([n.decode() for n in gid], meta, fields, seq_id, path)
+    arrays, attrs_of = {}, {}
     try:
-        dsets = {n: g[n] for n in names}        # each dataset opened once: data, then units
-        arrays = {n: d[()] for n, d in dsets.items()}
+        for n in names:                         # each dataset opened once: data, then units
+            did = h5d.open(gid, n.encode())
+            a = arrays[n] = np.empty(did.shape, dtype=did.dtype)
+            if a.size:
+                did.read(h5s.ALL, h5s.ALL, a)
+            attrs_of[n] = {k: _read_attr(did, k) for k in ("units", "mask_of")
+                           if h5a.exists(did, k.encode())}
     except OSError as e:
         raise ShardError(f"sequence {seq_id}: a chunk failed to read or its checksum failed ({e})",
                          path=path, fix="the shard is corrupt; rebuild it with `mhad_ext build`"
                          ) from None
-    array_units = _array_units(position_fields, {n: d.attrs for n, d in dsets.items()})
-    return sequence_from(seq_id, meta, arrays, array_units, path)
+    return sequence_from(seq_id, meta, arrays, _array_units(position_fields, attrs_of), path)
 
 
 def _array_units(position_fields, attrs_of: dict) -> dict[str, str]:
