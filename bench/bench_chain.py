@@ -9,7 +9,7 @@ CPU times (its own and its workers'), the peak RSS (VmHWM) of itself and of each
 (sampled every 0.2 s), and the machine's load average. Target: under 15 s (moonshot 10 s).
 Writes bench/results/chain.json (or ``--json PATH``).
 
-    python bench/bench_chain.py [--work DIR] [--workers 2] [--json PATH]
+    python bench/bench_chain.py [--work DIR] [--workers 2] [--json PATH] [--in-memory]
     python bench/bench_chain.py --work DIR --profile PROFILE.pstats   # serial, under cProfile
     python bench/bench_chain.py --work DIR --phases    # serial, CPU and wall time per phase
 """
@@ -45,6 +45,12 @@ plugins = ["chain_sources"]
 """
 CHAIN = ("hampel", "match", "sync", "register", "debias")
 TARGET_S = 15.0
+#: ``--in-memory``: the chain's four intermediate stages handed on in memory, not stored
+IN_MEMORY = ["hampel", "match", "sync", "register"]
+
+
+def _overrides(in_memory: bool) -> list[str]:
+    return [f"pipeline.in_memory={json.dumps(IN_MEMORY)}"] if in_memory else []
 
 
 def _paths(work: Path) -> tuple[Path, Path, Path]:
@@ -67,7 +73,7 @@ def prepare(work: Path, workers: int) -> float:
     return time.perf_counter() - t0
 
 
-def chain_child(work: Path, workers: int) -> dict:
+def chain_child(work: Path, workers: int, in_memory: bool = False) -> dict:
     """Build the chain (its stage folders deleted beforehand) and measure it."""
     import resource
 
@@ -77,12 +83,14 @@ def chain_child(work: Path, workers: int) -> dict:
     sampler = WorkerPeaks()
     sampler.start()
     t0, c0 = time.perf_counter(), os.times()
-    res = mhad_ext.build(pipe, out=out, raw_root=raw, executor="processes", workers=workers)
+    res = mhad_ext.build(pipe, out=out, raw_root=raw, executor="processes", workers=workers,
+                         overrides=_overrides(in_memory))
     wall, c1 = time.perf_counter() - t0, os.times()
     sampler.stop.set()
     sampler.join()
     s = res.summaries
-    return {"sequences": s["debias"].done, "kinect_frames": s["debias"].frames,
+    return {"in_memory": IN_MEMORY if in_memory else [],
+            "sequences": s["debias"].done, "kinect_frames": s["debias"].frames,
             "chain_seconds": round(sum(s[x].seconds for x in CHAIN), 2),
             "per_stage_seconds": {x: round(s[x].seconds, 2) for x in CHAIN},
             "build_wall_seconds": round(wall, 2),
@@ -195,10 +203,13 @@ def main() -> None:
                     help="instead: the chain serially under cProfile, stats written here")
     ap.add_argument("--phases", action="store_true",
                     help="instead: the chain serially, CPU and wall time per phase")
+    ap.add_argument("--in-memory", action="store_true",
+                    help="hand hampel, match, sync and register on in memory "
+                    "(pipeline.in_memory): only debias is written")
     ap.add_argument("--chain-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.chain_child:
-        print(json.dumps(chain_child(a.work, a.workers)))
+        print(json.dumps(chain_child(a.work, a.workers, a.in_memory)))
         return
     with tempfile.TemporaryDirectory() as tmp:
         work = (a.work or Path(tmp)).resolve()
@@ -208,14 +219,16 @@ def main() -> None:
             profile(work, a.profile) if a.profile else phases(work)
             return
         run = subprocess.run([sys.executable, __file__, "--chain-child", "--work", str(work),
-                              "--workers", str(a.workers)], capture_output=True, text=True)
+                              "--workers", str(a.workers)] + ["--in-memory"] * a.in_memory,
+                             capture_output=True, text=True)
         if run.returncode != 0:
             raise SystemExit(f"the chain build failed:\n{run.stderr}")
         result = {**json.loads(run.stdout.strip().splitlines()[-1]), "workers": a.workers,
                   "input_generation_seconds": round(generation_s, 2),
                   "target_seconds": TARGET_S, "machine": machine()}
     print(f"hampel → debias on {result['sequences']} sequences, {result['kinect_frames']:,} "
-          f"Kinect frames × 16 joints ({a.workers} workers, shard I/O included): "
+          f"Kinect frames × 16 joints ({a.workers} workers, shard I/O included"
+          f"{', intermediate stages in memory' if a.in_memory else ', every stage stored'}): "
           f"{result['chain_seconds']:.1f} s (target < {TARGET_S:g} s); whole build "
           f"{result['build_wall_seconds']:.1f} s, CPU {result['cpu_seconds_parent']:.1f} s "
           f"(parent) + {result['cpu_seconds_workers']:.1f} s (workers)")

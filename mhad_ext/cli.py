@@ -330,6 +330,8 @@ def cmd_build(args) -> int:
 
 
 def _print_plan(plan, *, verbose: bool, verb: str) -> None:
+    from .pipeline.engine import UP_TO_DATE
+
     for stage, items in plan.items():
         counts = Counter(i.state for i in items)
         parts = ", ".join(f"{n} {state}" for state, n in sorted(counts.items())) or "no sequences"
@@ -339,7 +341,7 @@ def _print_plan(plan, *, verbose: bool, verb: str) -> None:
                 if i.needs_run:
                     print(f"  {verb} {i.seq_id}: {i.reason}")
                 elif verb == "status":
-                    print(f"  up to date {i.seq_id}")
+                    print(f"  {'up to date' if i.state == UP_TO_DATE else i.state} {i.seq_id}")
 
 
 def _require_build_folder(args, out: Path, dataset: str, version: str) -> None:

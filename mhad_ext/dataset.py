@@ -269,7 +269,10 @@ def open_dataset(path: str | Path, stage: str | None = None, *,
             how = (f"build it (`mhad_ext build --stage {stage} --out {path.parent.parent}` "
                    "with the --pipeline and --raw-root that built this folder, if any)"
                    if stage else "name a stage (stage=...)")
-            raise ShardError(f"stage {stage!r} has no built sequences here", path=path,
+            memory = stage in man.data.get("pipeline", {}).get("in_memory", [])
+            raise ShardError(f"stage {stage!r} has no built sequences here"
+                             + (" (its build computed it in memory only: pipeline.in_memory)"
+                                if memory else ""), path=path,
                              fix=f"{how} or open one of: {', '.join(built) or 'none built yet'}")
         entries = [_Entry(sid, man.resolve(r["shard"]), r.get("meta", {}))
                    for sid, r in sorted(ok.items())]

@@ -358,3 +358,96 @@ def test_a_failed_shard_write_in_a_fused_run_blocks_the_stages_after_it(toy, mon
     again = build_dataset(pipe, raw, out).summaries
     assert (again["toy_scale"].done, again["toy_shift"].done) == (1, 1)
     assert again["toy_shift"].skipped == 5
+
+
+IN_MEMORY = 'pipeline.in_memory=["toy_scale"]'
+
+
+def test_an_in_memory_stage_is_handed_on_never_written_and_recomputed_only_when_needed(toy,
+                                                                                       tmp_path):
+    """pipeline.in_memory: toy_scale is computed in memory and handed to toy_shift; its
+    shards and manifest rows are never written, the final shards equal a full build's (same
+    arrays, fingerprints and content hashes), a rebuild computes nothing, a parameter change
+    of the in-memory stage recomputes it and rewrites toy_shift, and ``--stage toy_scale``
+    stores it (the target of a build always is)."""
+    pipe, raw, out = toy
+    full = build_dataset(pipe, raw, tmp_path / "full")
+    s = build_dataset(pipe, raw, out, IN_MEMORY).summaries
+    vdir = out / "toy" / "1.2.3"
+    assert (s["toy_scale"].done, s["toy_shift"].done) == (6, 6)
+    assert "computed in memory 6 (not stored" in s["toy_scale"].line()
+    assert not (vdir / "toy_scale").exists()
+    man = Manifest.load(vdir)
+    assert man.rows("toy_scale") == {} and man.data["pipeline"]["in_memory"] == ["toy_scale"]
+    ref = Manifest.load(full.version_dir)
+    for sid, row in ref.rows("toy_shift").items():
+        got = man.row("toy_shift", sid)
+        assert (got["fingerprint"], got["content_hash"]) == (row["fingerprint"],
+                                                             row["content_hash"])
+    assert_same_arrays(arrays_of(out), arrays_of(tmp_path / "full"))
+    assert "pipeline.in_memory" not in Manifest.load(full.version_dir).data["pipeline"]
+
+    again = build_dataset(pipe, raw, out, IN_MEMORY).summaries
+    assert (again["toy_scale"].done, again["toy_shift"].done, again["toy_shift"].skipped) == \
+        (0, 0, 6)
+    changed = build_dataset(pipe, raw, out, IN_MEMORY, "toy_scale.factor=3").summaries
+    assert (changed["toy_scale"].done, changed["toy_shift"].done) == (6, 6)
+    assert not (vdir / "toy_scale").exists()
+    with pytest.raises(Exception, match=r"in memory only: pipeline\.in_memory"):
+        open_dataset(vdir, stage="toy_scale")
+
+    target = build_dataset(pipe, raw, out, IN_MEMORY, stage="toy_scale").summaries
+    assert target["toy_scale"].done == 6 and not target["toy_scale"].in_memory
+    assert len(list((vdir / "toy_scale").glob("*.h5"))) == 6
+
+
+def test_a_failed_in_memory_stage_blocks_the_stage_after_it(toy, monkeypatch):
+    """A computation of an in-memory stage that fails is counted and named in its summary (it
+    has no manifest row to hold it), and the stage after it is blocked for that sequence."""
+    from mhad_ext.errors import InputError
+    from mhad_ext.pipeline import stage as stage_mod
+
+    pipe, raw, out = toy
+    spec = stage_mod.REGISTRY["toy_scale"]
+
+    def failing(ctx):
+        if ctx.seq_id == "seq03":
+            raise InputError("toy failure (test)", path="seq03.txt", fix="none")
+        return spec.compute(ctx)
+    import dataclasses
+    monkeypatch.setitem(stage_mod.REGISTRY, "toy_scale", dataclasses.replace(spec,
+                                                                             compute=failing))
+    result = build_dataset(pipe, raw, out, IN_MEMORY)
+    s = result.summaries
+    assert not result.ok
+    assert (s["toy_scale"].done, s["toy_scale"].failed) == (5, 1)
+    assert s["toy_scale"].failures[0][0] == "seq03"
+    assert (s["toy_shift"].done, s["toy_shift"].blocked) == (5, 1)
+    assert Manifest.load(out / "toy" / "1.2.3").rows("toy_scale") == {}
+
+
+@pytest.mark.parametrize("names, message", [
+    ('["toy_source"]', "reads raw data"),
+    ('["toy_shift"]', "no stage reads"),
+    ('["nope"]', "not in pipeline.stages"),
+    ('"toy_scale"', "must be a list"),
+])
+def test_in_memory_stages_that_cannot_be_are_refused_before_any_work(toy, names, message):
+    from mhad_ext.errors import ConfigError
+
+    pipe, raw, out = toy
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline(pipe, [f"pipeline.in_memory={names}"])
+    assert not out.exists()
+
+
+def test_an_in_memory_stage_read_by_a_stage_that_does_not_fuse_with_it_is_refused(tmp_path):
+    """toy_center_scaled is grouped, so it runs on its own and reads toy_scale's shards: toy_scale
+    cannot stay in memory, and planning says so before anything runs."""
+    from mhad_ext.errors import ConfigError
+
+    pipe, raw, out = make_toy(tmp_path, 4, stages=("toy_source", "toy_scale",
+                                                    "toy_center_scaled"))
+    with pytest.raises(ConfigError, match="does not run fused with it"):
+        build_dataset(pipe, raw, out, IN_MEMORY)
+    assert not (out / "toy" / "1.2.3" / "toy_center_scaled").exists()

@@ -40,6 +40,9 @@ class PipelineConfig:
     default_input: str = "required"
     synthetic: dict = field(default_factory=dict)
     path: Path | None = None
+    #: stages computed in memory and handed to the stage after them, never written as shards
+    #: (``pipeline.in_memory``; the target stage of a build is always written)
+    in_memory: list[str] = field(default_factory=list)
 
     @property
     def final_stage(self) -> str:
@@ -102,6 +105,7 @@ def load_pipeline(path: str | Path | None = None, overrides: list[str] = ()) -> 
                 raise ConfigError(f"stage {s} reads {up}, which is not listed before it",
                                   path=path, fix=f"list {up} before {s} in pipeline.stages")
         seen.add(s)
+    in_memory = _in_memory_stages(pipe.get("in_memory", []), stages, path)
     stage_tables = doc.get("stages", {})
     for name, table in stage_tables.items():
         get_stage(name)                    # an unknown stage name is an error (a typo) ...
@@ -111,7 +115,39 @@ def load_pipeline(path: str | Path | None = None, overrides: list[str] = ()) -> 
     return PipelineConfig(dataset=str(ds["name"]), version=version, stages=stages, params=params,
                           description=str(ds.get("description", "")), release_notes=notes,
                           plugins=plugins, default_input=str(pipe.get("default_input", "required")),
-                          synthetic=dict(doc.get("synthetic", {})), path=path)
+                          synthetic=dict(doc.get("synthetic", {})), path=path,
+                          in_memory=in_memory)
+
+
+def _in_memory_stages(names, stages: list[str], path: Path) -> list[str]:
+    """``pipeline.in_memory`` checked: stages of the pipeline, none reading raw data, each read
+    only by the stage listed right after it (which then receives it in memory, in one fused
+    run; the engine checks at planning that the two do fuse)."""
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"pipeline.in_memory must be a list of stage names, not {names!r}",
+                          path=path, fix='e.g. in_memory = ["hampel", "match", "sync", "register"]')
+    for name in names:
+        if name not in stages:
+            raise ConfigError(f"pipeline.in_memory names {name!r}, which is not in "
+                              f"pipeline.stages ({', '.join(stages)})", path=path,
+                              fix="name stages of this pipeline")
+        if get_stage(name).is_source:
+            raise ConfigError(f"pipeline.in_memory names {name}, which reads raw data: its "
+                              "shards are what the later stages start from", path=path,
+                              fix=f"remove {name} from pipeline.in_memory")
+        k = stages.index(name)
+        readers = [s for s in stages if name in get_stage(s).inputs]
+        if not readers:
+            raise ConfigError(f"pipeline.in_memory names {name}, which no stage reads"
+                              + (" (the final stage is what the build delivers)"
+                                 if k == len(stages) - 1 else ""), path=path,
+                              fix=f"remove {name} from pipeline.in_memory")
+        if readers != stages[k + 1:k + 2]:
+            raise ConfigError(f"pipeline.in_memory names {name}, but {', '.join(readers)} "
+                              f"read(s) it; a stage kept in memory can only be read by the "
+                              f"stage listed right after it", path=path,
+                              fix=f"remove {name} from pipeline.in_memory")
+    return list(dict.fromkeys(names))
 
 
 def _read_toml(path: Path, *, extended_by: Path | None = None) -> tuple[dict, str]:

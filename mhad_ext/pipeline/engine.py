@@ -46,6 +46,8 @@ from .stage import RawInput, get_stage
 from .task import ChainTask, GroupTask, Task, TaskResult, result_of
 
 UP_TO_DATE = "up-to-date"
+#: the state of a stage of ``pipeline.in_memory``: never stored, computed when a later one runs
+IN_MEMORY = "in memory"
 STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
 MANIFEST_FLUSH_S = 2.0
 #: ... and at least this many times as long as the last save took: rewriting the manifest of a
@@ -70,7 +72,9 @@ class Item:
 
     @property
     def needs_run(self) -> bool:
-        return self.state != UP_TO_DATE
+        """Whether its shard must be (re)written; an in-memory stage has none, and is computed
+        exactly when a later stage of its fused run needs to run."""
+        return self.state not in (UP_TO_DATE, IN_MEMORY)
 
 
 @dataclass
@@ -84,10 +88,14 @@ class StageSummary:
     seconds: float = 0.0        # wall; of a fused run, its wall shared out by task time
     failures: list = field(default_factory=list)   # (seq_id, file, reason)
     notes: list = field(default_factory=list)      # the stage's own summary lines
+    in_memory: bool = False     # a stage of pipeline.in_memory: done = computed, not stored
 
     def line(self) -> str:
         fps = f", {self.frames / self.seconds:,.0f} frames/s" if self.seconds > 0 and self.done else ""
         extra = f", blocked {self.blocked}" if self.blocked else ""
+        if self.in_memory:
+            return (f"{self.stage:>10}: computed in memory {self.done} (not stored: "
+                    f"pipeline.in_memory), failed {self.failed}{extra}{fps}")
         return (f"{self.stage:>10}: done {self.done}, skipped {self.skipped} (up to date), "
                 f"failed {self.failed}{extra}{fps}")
 
@@ -134,6 +142,9 @@ class Build:
         self.raw_given_by = raw_given_by   # how raw_root was chosen; recorded for `status`
         self.version_dir = self.out_root / config.dataset / config.version
         self.stages = config.ancestors(target) if target else list(config.stages)
+        #: stages computed in memory only; the build's target (its last stage) is always stored
+        self.in_memory = set(config.in_memory) & set(self.stages[:-1])
+        self._memory_metrics: dict[str, dict] = {}    # {in-memory stage: {id: its metrics}}
         self.only = [g.strip() for g in only.split(",")] if only else None
         self.force = force
         #: the error of a damaged manifest.json; planning then starts from an empty index and
@@ -198,7 +209,9 @@ class Build:
                 prov = provenance(s, spec.code_version, dict(fp_params), inputs, seq_id)
                 fp = fingerprint(prov)
                 expected[(s, seq_id)] = fp
-                state, reason = self._judge(s, seq_id, fp, prov)
+                state, reason = (IN_MEMORY, "not stored (pipeline.in_memory): computed "
+                                 "when a later stage runs") if s in self.in_memory else \
+                    self._judge(s, seq_id, fp, prov)
                 items.append(Item(s, seq_id, fp, prov, state, reason,
                                   self.version_dir / s / f"{seq_id}.h5", raw))
             plan[s] = items
@@ -343,7 +356,7 @@ class Build:
         last_save, save_s = time.perf_counter(), 0.0
         plan = {s: {i.seq_id: i for i in self.plan[s]} for s in self.stages}
         for run in self._runs():
-            summs = {s: StageSummary(s) for s in run}
+            summs = {s: StageSummary(s, in_memory=s in self.in_memory) for s in run}
             tasks, n_shards = self._chain_tasks(run, summs, ok) if len(run) > 1 else \
                 self._stage_tasks(run[0], summs[run[0]], ok)
             task_s = dict.fromkeys(run, 0.0)
@@ -352,7 +365,7 @@ class Build:
                                disable=not progress or not tasks, leave=False)
             for res in submit_all(tasks):
                 self._record(res, plan[res.stage][res.seq_id], summs[res.stage], ok)
-                if res.ok:
+                if res.ok and res.stage not in self.in_memory:
                     written.add(res.stage)
                 task_s[res.stage] += res.seconds
                 bar.update(1)
@@ -369,8 +382,11 @@ class Build:
                 if spec.summarize:
                     metrics = {sid: r.get("metrics", {}) for sid, r in
                                self.manifest.rows(s).items()
-                               if r.get("status") == "ok" and sid in plan[s]}
-                    summs[s].notes = summary_lines(spec.summarize, metrics, self.config.params[s])
+                               if r.get("status") == "ok" and sid in plan[s]} \
+                        if s not in self.in_memory else self._memory_metrics.get(s, {})
+                    if metrics or s not in self.in_memory:
+                        summs[s].notes = summary_lines(spec.summarize, metrics,
+                                                       self.config.params[s])
                 summaries.append(summs[s])
         self._save_manifest(written)
         self._append_log(summaries, executor_name)
@@ -398,6 +414,13 @@ class Build:
                 run.append(s)
             else:
                 runs.append([s])
+        for run in runs:
+            if run[-1] in self.in_memory:
+                raise ConfigError(
+                    f"pipeline.in_memory names {run[-1]}, but the stage after it does not "
+                    f"run fused with it (one of the two is grouped with group_by, or it reads "
+                    f"another stage of the run), so nothing could hand it on in memory",
+                    path=self.config.path, fix=f"remove {run[-1]} from pipeline.in_memory")
         return runs
 
     def _stage_tasks(self, s: str, summ: StageSummary, ok: set) -> tuple[list, int]:
@@ -430,13 +453,19 @@ class Build:
         chains, n_shards = [], 0
         for seq_id in items[run[0]]:     # every later stage's sequences are among these
             tasks: list[Task] = []
-            for s in run:
+            for k, s in enumerate(run):
                 item = items[s].get(seq_id)
                 if item is None:
                     break
                 pending = {t.stage for t in tasks}
                 if not all((up, seq_id) in ok or up in pending for up in get_stage(s).inputs):
                     summs[s].blocked += 1
+                elif item.state == IN_MEMORY:
+                    if any(t in items and seq_id in items[t] and items[t][seq_id].needs_run
+                           for t in run[k + 1:]):
+                        tasks.append(self._task(item))
+                    else:                  # every later stage up to date: nothing to compute
+                        ok.add((s, seq_id))
                 elif not item.needs_run:
                     summs[s].skipped += 1
                     ok.add((s, seq_id))
@@ -452,6 +481,15 @@ class Build:
         manifest."""
         if res.blocked:
             summ.blocked += 1
+        elif item.state == IN_MEMORY:      # no shard, so no manifest row: counted only
+            if res.ok:
+                ok.add((res.stage, res.seq_id))
+                summ.done += 1
+                summ.frames += res.n_frames
+                self._memory_metrics.setdefault(res.stage, {})[res.seq_id] = res.metrics
+            else:
+                summ.failed += 1
+                summ.failures.append((res.seq_id, res.error_path, res.error))
         elif res.ok:
             ok.add((res.stage, res.seq_id))
             summ.done += 1
@@ -503,7 +541,8 @@ class Build:
                     provenance=item.provenance, fingerprint=item.fingerprint,
                     input_paths=self._input_paths(spec, item.seq_id),
                     raw=item.raw, out_path=str(item.shard), dataset=self.config.dataset,
-                    dataset_version=self.config.version, plugins=tuple(self.config.plugins))
+                    dataset_version=self.config.version, plugins=tuple(self.config.plugins),
+                    store=item.state != IN_MEMORY)
 
     def _input_record(self) -> dict:
         """What the raw input was, without its path: the synthetic tree's parameters, or not."""
@@ -527,6 +566,8 @@ class Build:
                          "stages": list(self.config.stages),
                          "final_stage": self.config.final_stage,
                          "plugins": list(self.config.plugins)}
+        if self.in_memory:
+            d["pipeline"]["in_memory"] = [s for s in self.stages if s in self.in_memory]
         d["input"] = self._input_record()
         d["raw_root"] = {"path": None if self.raw_root is None else str(self.raw_root),
                          "given_by": self.raw_given_by}

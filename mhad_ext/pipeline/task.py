@@ -41,6 +41,7 @@ class Task:
     dataset: str
     dataset_version: str
     plugins: tuple = ()
+    store: bool = True         # False: a stage of pipeline.in_memory, handed on, never written
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,8 @@ class GroupTask:
 class ChainTask:
     """The tasks of one sequence through consecutive stages that each read the stage before
     (a fused run of the engine), computed in order by one worker. Each writes its shard as its
-    own Task would, and hands its output to the next in memory, as the shard reads back
+    own Task would (but a Task of ``pipeline.in_memory``, ``store=False``, writes none), and
+    hands its output to the next in memory, as the shard reads back
     (:func:`~mhad_ext.shards.store.as_read`), instead of the next reading it from the file.
     A task whose input failed (or was blocked) is blocked: nothing written, ``blocked`` set.
     """
@@ -138,7 +140,11 @@ def run_chain_task(chain: ChainTask) -> list[TaskResult]:
                 results[i] = _failed(task, e, t0)
                 bad.add(task.stage)
                 continue
-            if writer is None:
+            if not task.store:
+                results[i] = TaskResult(task.stage, task.seq_id, True, task.fingerprint,
+                                        time.perf_counter() - t0, n_frames=seq.n_frames,
+                                        metrics=seq.attrs.get("metrics", {}))
+            elif writer is None:
                 results[i] = _write_unless_blocked(task, seq, t0, bad)
             else:
                 writes.append((i, writer.submit(_write_unless_blocked, task, seq, t0, bad)))

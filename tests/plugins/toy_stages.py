@@ -96,3 +96,11 @@ register_stage(StageSpec("toy_timed", "1", {}, timed, inputs=("toy_source",)))
 register_stage(StageSpec("toy_center", "1", {"grouped": True, "fail": ""}, center,
                          inputs=("toy_source",), group_by=parity_group,
                          compute_group=center_group))
+register_stage(StageSpec("toy_center_scaled", "1", {"grouped": True, "fail": ""},
+                         lambda ctx: center(type(ctx)(ctx.seq_id, ctx.params,
+                                                      {"toy_source": ctx.inputs["toy_scale"]},
+                                                      ctx.raw)),
+                         inputs=("toy_scale",), group_by=parity_group,
+                         compute_group=lambda group, params: center_group(
+                             {sid: {"toy_source": g["toy_scale"]} for sid, g in group.items()},
+                             params)))
