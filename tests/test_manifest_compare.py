@@ -1,9 +1,10 @@
 """`compare_manifests` across machines: exact where the recorded environment is equal, within a
 stated tolerance elsewhere, and never blind to a real change.
 
-The cross-machine case cannot happen in CI (it runs on the machine the committed manifest was
-made on), so it is reproduced here: the last bits of real-sized float32 arrays are perturbed with
-``np.nextafter``, as another CPU or BLAS kernel rounding differently would leave them.
+CI may run on another CPU than the one the committed manifest was made on (an AMD EPYC against
+the Intel Xeon that made it, for one), so the cross-machine case is also reproduced here: the
+last bits of real-sized float32 arrays are perturbed with ``np.nextafter``, as another CPU or
+BLAS kernel rounding differently would leave them.
 """
 from __future__ import annotations
 
@@ -111,3 +112,30 @@ def test_tampered_row_and_missing_sequence_fail(envs):
     assert compare_manifests(built, tampered, exact=False)
     del built["stages"]["debias"]["sequences"]["S01_A01_R01"]
     assert compare_manifests(built, expected) == ["debias/S01_A01_R01: status None != ok"]
+
+
+def test_the_bone_angle_filters_outputs_compare_within_their_stated_fraction(envs):
+    """evaluate's enh_ekf and enh_ukf amplify last-bit differences between CPUs (measured: up
+    to 0.45 % of max |x|), so across machines each statistic may differ by 1 % of max |x|;
+    2 % fails, so does a changed NaN count, and any other array keeps its ulp tolerance."""
+    from mhad_ext.shards.manifest import CHAOTIC_ARRAYS_RTOL
+
+    here, other = envs
+    pos = _motion()["positions"]
+    arrays = {"time_s": np.arange(len(pos)) / 30.0, "enh_ekf": pos, "enh_tkf": pos}
+
+    def manifest(ekf, tkf, env=here):
+        m = _manifest({**arrays, "enh_ekf": ekf, "enh_tkf": tkf}, env)
+        m["stages"]["evaluate"] = m["stages"].pop("debias")
+        return m
+    expected = manifest(pos, pos, other)
+    scale = float(np.nanmax(np.abs(pos)))
+    assert CHAOTIC_ARRAYS_RTOL[("evaluate", "enh_ekf")] == 0.01
+    drift = (pos + np.float32(0.005 * scale)).astype(np.float32)        # 0.5 % of max |x|
+    assert compare_manifests(manifest(drift, pos), expected) == []
+    too_far = (pos + np.float32(0.02 * scale)).astype(np.float32)
+    assert any("enh_ekf: mean" in d for d in compare_manifests(manifest(too_far, pos), expected))
+    assert any("enh_tkf: mean" in d for d in compare_manifests(manifest(pos, drift), expected))
+    more_nan = pos.copy()
+    more_nan[0, 0] = np.nan
+    assert any("enh_ekf: nan" in d for d in compare_manifests(manifest(more_nan, pos), expected))

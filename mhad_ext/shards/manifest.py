@@ -238,12 +238,17 @@ class Manifest:
     def set_row(self, stage: str, seq_id: str, row: dict) -> None:
         self.stage(stage)["sequences"][seq_id] = row
 
-    def save(self) -> None:
+    def save(self, *, compact: bool = False) -> None:
+        """Write manifest.json atomically: indented (one key per line, for diffs and readers),
+        or ``compact`` on one line, which json's C encoder writes about 10× faster (a build's
+        saves while it runs; its last save is indented)."""
         self.data["environment"] = environment()
         for info in self.data["stages"].values():
             info["sequences"] = dict(sorted(info.get("sequences", {}).items()))
         self.root.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(self.path, json.dumps(self.data, indent=1, sort_keys=False) + "\n")
+        text = json.dumps(self.data, separators=(",", ":")) if compact else \
+            json.dumps(self.data, indent=1, sort_keys=False)
+        write_text_atomic(self.path, text + "\n")
 
     @property
     def final_stage(self) -> str | None:
@@ -258,6 +263,14 @@ class Manifest:
 STATS_ATOL = 1e-6
 STATS_ULPS = 2.0
 _EPS = {"float16": 2.0 ** -10, "float32": 2.0 ** -23, "float64": 2.0 ** -52}
+#: Arrays whose values amplify last-bit differences over a take, so that on another CPU their
+#: statistics move by far more than their storage rounding: {(stage, array): allowed difference
+#: of each statistic as a fraction of the array's max |x|}. The bone-angle EKF and UKF
+#: linearise through sin, cos and arctan2, which numpy computes with other SIMD kernels on
+#: other CPUs; between the Intel (AVX512_SPR, OpenBLAS SkylakeX) machine that made the committed
+#: manifest and an AMD EPYC (OpenBLAS Haswell) the default build's enh_ekf and enh_ukf moved by
+#: up to 0.45 % of max |x| (mean 0.12 %, std 0.23 %), every other array within STATS_ULPS.
+CHAOTIC_ARRAYS_RTOL = {("evaluate", "enh_ekf"): 0.01, ("evaluate", "enh_ukf"): 0.01}
 #: provenance keys that must agree even across machines (raw input hashes may not: see below)
 _PROVENANCE_KEYS = ("stage", "code_version", "params", "format_version", "sequence")
 
@@ -322,7 +335,9 @@ def compare_manifests(built: dict, expected: dict, *, exact: bool | None = None)
     sequence id) must always agree. ``exact`` then compares content hashes: by default only when
     both manifests record the same :func:`environment` (CPU, BLAS kernels, library versions),
     the only case in which equal inputs are known to give equal bits. Otherwise each array's
-    statistics must agree within :func:`stats_tolerance`. Raw-input hashes are not compared:
+    statistics must agree within :func:`stats_tolerance` (the arrays of CHAOTIC_ARRAYS_RTOL
+    within that fraction of their max |x|; their NaN counts exactly). Raw-input hashes are not
+    compared:
     a raw tree generated on another CPU may differ in its last printed digits (see the
     synthetic generator), which the array statistics then judge.
     """
@@ -356,6 +371,8 @@ def compare_manifests(built: dict, expected: dict, *, exact: bool | None = None)
                     diffs.append(f"{where}: array {name} missing")
                     continue
                 tol = stats_tolerance(st)
+                if (stage, name) in CHAOTIC_ARRAYS_RTOL:
+                    tol = max(tol, CHAOTIC_ARRAYS_RTOL[stage, name] * st.get("max_abs", 0.0))
                 for k, v in st.items():
                     if k == "dtype" or isinstance(v, str):
                         if ost.get(k) != v:
