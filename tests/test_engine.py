@@ -451,3 +451,28 @@ def test_an_in_memory_stage_read_by_a_stage_that_does_not_fuse_with_it_is_refuse
     with pytest.raises(ConfigError, match="does not run fused with it"):
         build_dataset(pipe, raw, out, IN_MEMORY)
     assert not (out / "toy" / "1.2.3" / "toy_center_scaled").exists()
+
+
+def test_saves_while_building_are_compact_and_the_last_one_indented(toy, monkeypatch):
+    """The build saves its manifest on one line while it runs (json's C encoder, ~10× faster
+    than indenting), and indented at the end; both load to the same index."""
+    import json
+
+    from mhad_ext.pipeline import engine
+
+    pipe, raw, out = toy
+    monkeypatch.setattr(engine, "MANIFEST_FLUSH_S", 0.0)     # save after every shard
+    monkeypatch.setattr(engine, "MANIFEST_FLUSH_FACTOR", 0.0)
+    kinds = []
+    real = Manifest.save
+
+    def recording(self, *, compact=False):
+        kinds.append(compact)
+        real(self, compact=compact)
+        text = self.path.read_text()
+        assert ("\n " in text) is not compact
+        assert json.loads(text)["stages"] == json.loads(json.dumps(self.data))["stages"]
+    monkeypatch.setattr(Manifest, "save", recording)
+    build_dataset(pipe, raw, out)
+    assert kinds[-1] is False and kinds.count(True) >= 6
+    assert (out / "toy" / "1.2.3" / "manifest.json").read_text().startswith('{\n "')

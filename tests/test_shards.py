@@ -273,3 +273,48 @@ def test_the_low_level_writer_writes_the_bytes_of_h5pys_high_level_api(tmp_path)
         _write_with_h5py_high_level(plain, seqs, dataset="d é", dataset_version="0.1.0",
                                     stage="st", integrity=integrity)
         assert fast.read_bytes() == plain.read_bytes(), f"case {i}"
+
+
+def test_the_low_level_reader_reads_what_h5pys_high_level_api_reads(tmp_path):
+    """read_sequence goes through h5py's low-level API; every field of what it returns must be
+    what the high-level reads (``g.attrs[...]``, ``g[name][()]``) make, on varied shards,
+    including a foreign fixed-length string attribute and a top-level array attribute."""
+    import dataclasses
+
+    from mhad_ext.shards.schema import GROUP_ATTRS
+    from mhad_ext.shards.store import _array_units, _canonical_attr, _read_attr, sequence_from
+
+    long = make_seq("S04_A02_R03", frames=700, seed=3)
+    long.arrays["mocap_frame"] = np.arange(700, dtype=np.int64) * 16
+    long.array_units["mocap_frame"] = "frame"
+    odd = make_seq("S02_A01_R01", frames=3, seed=1, reference=False)
+    odd.source, odd.axes = "Kinect Ü 2 – «test»", "Y up, mm; ∠ 0.5°"
+    for seq in (make_seq(), long, odd):
+        path = tmp_path / f"{seq.id}.h5"
+        write_shard(path, [seq], dataset="d", dataset_version="0.1.0", stage="s")
+        with h5py.File(path, "r") as f:
+            g = f[seq.id]
+            meta = {a: _canonical_attr(g.attrs[a]) for a in GROUP_ATTRS}
+            arrays = {n: g[n][()] for n in g.keys()}
+            fields = tuple(json.loads(meta["position_fields"]))
+            units = _array_units(fields, {n: dict(g[n].attrs) for n in g.keys()})
+            plain = sequence_from(seq.id, meta, arrays, units, path)
+        fast = read_sequence(path, seq.id)
+        assert list(fast.arrays) == list(plain.arrays)
+        for name, a in plain.arrays.items():
+            assert fast.arrays[name].dtype == a.dtype and fast.arrays[name].shape == a.shape
+            np.testing.assert_array_equal(fast.arrays[name], a)
+        others = [f.name for f in dataclasses.fields(plain) if f.name != "arrays"]
+        assert {k: getattr(fast, k) for k in others} == {k: getattr(plain, k) for k in others}
+    with h5py.File(tmp_path / "foreign.h5", "w") as f:
+        f.attrs["fixed"] = np.bytes_("K01 front")
+        f.attrs.create("sub", np.zeros(2, dtype="(3,)f8"))
+        f.attrs["ints"] = np.arange(4, dtype=np.int16)
+        f.attrs["empty"] = h5py.Empty("f4")
+    with h5py.File(tmp_path / "foreign.h5", "r") as f:
+        assert _read_attr(f.id, "fixed") == "K01 front"
+        assert _read_attr(f.id, "sub") == _canonical_attr(f.attrs["sub"]) == [[0.0] * 3] * 2
+        assert _read_attr(f.id, "ints") == [0, 1, 2, 3]
+        assert _read_attr(f.id, "empty") is None
+        with pytest.raises(KeyError):
+            _read_attr(f.id, "absent")

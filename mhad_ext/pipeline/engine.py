@@ -371,7 +371,7 @@ class Build:
                 bar.update(1)
                 if time.perf_counter() - last_save > max(MANIFEST_FLUSH_S,
                                                          MANIFEST_FLUSH_FACTOR * save_s):
-                    save_s = self._save_manifest(written)
+                    save_s = self._save_manifest(written, compact=True)
                     last_save = time.perf_counter()
             bar.close()
             wall_s = time.perf_counter() - t0
@@ -503,16 +503,16 @@ class Build:
                 "provenance": item.provenance, "shard": None, "error": res.error,
                 "error_path": res.error_path})
 
-    def _save_manifest(self, written: set[str]) -> float:
+    def _save_manifest(self, written: set[str], compact: bool = False) -> float:
         """fsync the stage folders in ``written`` (emptied), so that the renames of the shards
         they received are on disk before the manifest indexes them (the workers skip that
-        fsync: one per folder instead of one per shard), then save the manifest; the seconds
-        it took."""
+        fsync: one per folder instead of one per shard), then save the manifest (``compact``:
+        on one line, the saves while the build runs); the seconds it took."""
         t0 = time.perf_counter()
         for s in sorted(written):
             fsync_dir(self.version_dir / s)
         written.clear()
-        self.manifest.save()
+        self.manifest.save(compact=compact)
         return time.perf_counter() - t0
 
     def _remove_temporaries(self, log) -> None:
