@@ -90,12 +90,14 @@ def check_arrays(seq) -> list[str]:
             problems.append(f"{mname} must be ({n}, {j}) bool, got {m.shape} {m.dtype}")
             continue
         nan = np.isnan(x)
-        if np.any(np.isinf(x)):
+        if np.isinf(x).any():
             problems.append(f"{name} has infinite values")
-        if np.any(nan.any(-1) != nan.all(-1)):
+        missing = nan.any(-1)
+        if np.any(missing != nan.all(-1)):
             problems.append(f"{name} has samples with some but not all coordinates NaN")
-        if np.any(nan.any(-1) == m):
-            bad = int(np.count_nonzero(nan.any(-1) == m))
+        disagree = missing == m
+        if disagree.any():
+            bad = int(np.count_nonzero(disagree))
             problems.append(f"{name}: {bad} samples where NaN and {mname} disagree "
                             "(missing must be NaN + False, valid must be finite + True)")
     for name, a in arrays.items():

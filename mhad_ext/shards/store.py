@@ -43,10 +43,12 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         if a.dtype.kind == "f":
-            a = np.where(np.isnan(a), np.array(np.nan, a.dtype), a)
-        a = a.astype(a.dtype.newbyteorder("<"), copy=False)
+            nan = np.isnan(a)
+            if nan.any():                   # copied only to canonicalise NaNs
+                a = np.where(nan, np.array(np.nan, a.dtype), a)
+        a = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
+        h.update(a.reshape(-1).view(np.uint8) if a.size else b"")   # its bytes, not a copy
     return h.hexdigest()
 
 
@@ -118,12 +120,15 @@ def array_stats(arrays: dict[str, np.ndarray]) -> dict[str, dict]:
         if a.dtype.kind != "f":
             out[name] = {"sum": float(np.count_nonzero(a))}
             continue
-        v = a.astype(np.float64)[np.isfinite(a)]
+        v = a[np.isfinite(a)].astype(np.float64)
         st = {"dtype": a.dtype.name, "nan": int(a.size - v.size)}
-        for key, fn in (("mean", np.mean), ("mean_abs", lambda x: np.abs(x).mean()),
-                        ("std", np.std), ("min", np.min), ("max", np.max),
-                        ("max_abs", lambda x: np.abs(x).max())):
-            st[key] = float(fn(v)) if v.size else 0.0
+        if v.size:
+            magnitude = np.abs(v)
+            st.update(mean=float(np.mean(v)), mean_abs=float(magnitude.mean()),
+                      std=float(np.std(v)), min=float(np.min(v)), max=float(np.max(v)),
+                      max_abs=float(magnitude.max()))
+        else:
+            st.update(dict.fromkeys(("mean", "mean_abs", "std", "min", "max", "max_abs"), 0.0))
         out[name] = st
     return out
 
