@@ -48,6 +48,23 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
                    metavar="SECTION.KEY=VALUE", help="override a pipeline parameter")
     p.add_argument("--only", metavar="GLOB", help="only sequences matching GLOB (comma-separated)")
     p.add_argument("--stage", help="build only up to and including this stage")
+    p.add_argument("--in-memory", metavar="STAGES", type=_stage_list, action=_InMemory,
+                   dest="overrides", help="compute these stages (comma-separated, e.g. hampel,"
+                   "match,sync,register) in memory and hand them on without writing their "
+                   "shards: --set 'pipeline.in_memory=[...]'")
+
+
+def _stage_list(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+class _InMemory(argparse.Action):
+    """``--in-memory a,b`` as the override ``pipeline.in_memory=["a", "b"]``."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        overrides = [*(getattr(namespace, self.dest, None) or []),
+                     f"pipeline.in_memory={json.dumps(values)}"]
+        setattr(namespace, self.dest, overrides)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -476,3 +476,24 @@ def test_saves_while_building_are_compact_and_the_last_one_indented(toy, monkeyp
     build_dataset(pipe, raw, out)
     assert kinds[-1] is False and kinds.count(True) >= 6
     assert (out / "toy" / "1.2.3" / "manifest.json").read_text().startswith('{\n "')
+
+
+def test_cli_in_memory_flag_is_the_pipeline_setting_and_status_shows_it(toy, capsys):
+    """``--in-memory toy_scale`` on build and status means ``--set pipeline.in_memory=
+    ["toy_scale"]``; it combines with other --set values, and a bad stage is refused (rc 2)."""
+    pipe, raw, out = toy
+    common = ["--pipeline", str(pipe), "--raw-root", str(raw), "--out", str(out)]
+    assert main(["build", *common, "--no-progress", "--in-memory", "toy_scale",
+                 "--set", "toy_shift.offset_mm=2.5"]) == 0
+    assert "toy_scale: computed in memory 6" in capsys.readouterr().out
+    vdir = out / "toy" / "1.2.3"
+    assert not (vdir / "toy_scale").exists()
+    assert Manifest.load(vdir).row("toy_shift", "seq00")["provenance"]["params"] == \
+        {"offset_mm": 2.5}
+    assert main(["status", *common, "--in-memory", "toy_scale", "--set",
+                 "toy_shift.offset_mm=2.5"]) == 0
+    printed = capsys.readouterr().out
+    assert "toy_scale: 6 sequences: 6 in memory" in printed
+    assert "toy_shift: 6 sequences: 6 up-to-date" in printed
+    assert main(["build", *common, "--in-memory", "toy_source"]) == 2
+    assert "reads raw data" in capsys.readouterr().err
