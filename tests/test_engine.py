@@ -386,6 +386,11 @@ def test_an_in_memory_stage_is_handed_on_never_written_and_recomputed_only_when_
                                                              row["content_hash"])
     assert_same_arrays(arrays_of(out), arrays_of(tmp_path / "full"))
     assert "pipeline.in_memory" not in Manifest.load(full.version_dir).data["pipeline"]
+    spawned = build_dataset(pipe, raw, tmp_path / "spawned", IN_MEMORY, executor="processes",
+                            workers=2)            # the tasks cross a process boundary
+    assert spawned.summaries["toy_scale"].done == 6
+    assert not (spawned.version_dir / "toy_scale").exists()
+    assert_same_arrays(arrays_of(tmp_path / "spawned"), arrays_of(tmp_path / "full"))
 
     again = build_dataset(pipe, raw, out, IN_MEMORY).summaries
     assert (again["toy_scale"].done, again["toy_shift"].done, again["toy_shift"].skipped) == \
