@@ -502,3 +502,32 @@ def test_cli_in_memory_flag_is_the_pipeline_setting_and_status_shows_it(toy, cap
     assert "toy_shift: 6 sequences: 6 up-to-date" in printed
     assert main(["build", *common, "--in-memory", "toy_source"]) == 2
     assert "reads raw data" in capsys.readouterr().err
+
+
+def test_an_in_memory_stage_is_computed_only_when_the_stage_reading_it_is(tmp_path,
+                                                                          monkeypatch):
+    """toy_source → toy_scale (in memory) → toy_shift → toy_shift_again: a parameter change of
+    the last stage reruns only it (toy_shift is up to date and read from its shard, so
+    toy_scale is not computed); one of toy_shift reruns toy_scale too."""
+    from mhad_ext.pipeline import stage as stage_mod
+
+    pipe, raw, out = make_toy(tmp_path, 4, stages=("toy_source", "toy_scale", "toy_shift",
+                                                    "toy_shift_again"))
+    build_dataset(pipe, raw, out, IN_MEMORY)
+    calls = []
+    spec = stage_mod.REGISTRY["toy_scale"]
+
+    def counted(ctx):
+        calls.append(ctx.seq_id)
+        return spec.compute(ctx)
+    import dataclasses
+    monkeypatch.setitem(stage_mod.REGISTRY, "toy_scale", dataclasses.replace(spec,
+                                                                             compute=counted))
+    last = build_dataset(pipe, raw, out, IN_MEMORY, "toy_shift_again.offset_mm=1").summaries
+    assert (last["toy_shift"].skipped, last["toy_shift_again"].done) == (4, 4)
+    assert calls == [] and last["toy_scale"].done == 0
+    middle = build_dataset(pipe, raw, out, IN_MEMORY, "toy_shift_again.offset_mm=1",
+                           "toy_shift.offset_mm=3").summaries
+    assert sorted(calls) == ["seq00", "seq01", "seq02", "seq03"]
+    assert (middle["toy_scale"].done, middle["toy_shift"].done,
+            middle["toy_shift_again"].done) == (4, 4, 4)

@@ -453,7 +453,8 @@ class Build:
         chains, n_shards = [], 0
         for seq_id in items[run[0]]:     # every later stage's sequences are among these
             tasks: list[Task] = []
-            for k, s in enumerate(run):
+            computed = self._computed(run, items, seq_id)
+            for s in run:
                 item = items[s].get(seq_id)
                 if item is None:
                     break
@@ -461,10 +462,9 @@ class Build:
                 if not all((up, seq_id) in ok or up in pending for up in get_stage(s).inputs):
                     summs[s].blocked += 1
                 elif item.state == IN_MEMORY:
-                    if any(t in items and seq_id in items[t] and items[t][seq_id].needs_run
-                           for t in run[k + 1:]):
+                    if computed[s]:
                         tasks.append(self._task(item))
-                    else:                  # every later stage up to date: nothing to compute
+                    else:                  # the stage reading it is up to date: nothing to do
                         ok.add((s, seq_id))
                 elif not item.needs_run:
                     summs[s].skipped += 1
@@ -475,6 +475,17 @@ class Build:
                 chains.append(ChainTask(tuple(tasks)))
                 n_shards += len(tasks)
         return chains, n_shards
+
+    @staticmethod
+    def _computed(run: list[str], items: dict, seq_id: str) -> dict[str, bool]:
+        """{stage of ``run``: whether it is computed for ``seq_id``}: a stored stage when it
+        needs to run, an in-memory one when the stage after it (its only reader) is computed."""
+        computed, after = {}, False
+        for s in reversed(run):
+            item = items[s].get(seq_id)
+            after = computed[s] = item is not None and (
+                item.needs_run or (item.state == IN_MEMORY and after))
+        return computed
 
     def _record(self, res: TaskResult, item: Item, summ: StageSummary, ok: set) -> None:
         """Count one task's result (of ``item``) in its stage's summary and index it in the

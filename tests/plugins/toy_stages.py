@@ -104,3 +104,8 @@ register_stage(StageSpec("toy_center_scaled", "1", {"grouped": True, "fail": ""}
                          compute_group=lambda group, params: center_group(
                              {sid: {"toy_source": g["toy_scale"]} for sid, g in group.items()},
                              params)))
+register_stage(StageSpec("toy_shift_again", "1", {"offset_mm": 0.5},
+                         lambda ctx: shift(type(ctx)(ctx.seq_id, ctx.params,
+                                                     {"toy_scale": ctx.inputs["toy_shift"]},
+                                                     ctx.raw)),
+                         inputs=("toy_shift",)))
