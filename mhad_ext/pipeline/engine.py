@@ -46,7 +46,7 @@ from .stage import RawInput, get_stage
 from .task import ChainTask, GroupTask, Task, TaskResult, result_of
 
 UP_TO_DATE = "up-to-date"
-#: the state of a stage of ``pipeline.in_memory``: never stored, computed when a later one runs
+#: the state of a stage of ``pipeline.in_memory``: never stored, computed when its reader is
 IN_MEMORY = "in memory"
 STATES = (UP_TO_DATE, "stale", "missing", "failed", "invalid", "forced")
 MANIFEST_FLUSH_S = 2.0
@@ -73,7 +73,7 @@ class Item:
     @property
     def needs_run(self) -> bool:
         """Whether its shard must be (re)written; an in-memory stage has none, and is computed
-        exactly when a later stage of its fused run needs to run."""
+        exactly when the stage reading it is (``Build._computed``)."""
         return self.state not in (UP_TO_DATE, IN_MEMORY)
 
 
@@ -210,7 +210,7 @@ class Build:
                 fp = fingerprint(prov)
                 expected[(s, seq_id)] = fp
                 state, reason = (IN_MEMORY, "not stored (pipeline.in_memory): computed "
-                                 "when a later stage runs") if s in self.in_memory else \
+                                 "when the stage reading it runs") if s in self.in_memory else \
                     self._judge(s, seq_id, fp, prov)
                 items.append(Item(s, seq_id, fp, prov, state, reason,
                                   self.version_dir / s / f"{seq_id}.h5", raw))
