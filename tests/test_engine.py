@@ -400,6 +400,11 @@ def test_an_in_memory_stage_is_handed_on_never_written_and_recomputed_only_when_
     assert not (vdir / "toy_scale").exists()
     with pytest.raises(Exception, match=r"in memory only: pipeline\.in_memory"):
         open_dataset(vdir, stage="toy_scale")
+    from mhad_ext.report.card import render_card
+    card = render_card(vdir)
+    assert "| in memory, not stored |" in next(l for l in card.splitlines()
+                                                  if l.startswith("| `toy_scale` |"))
+    assert "| 6 |" in next(l for l in card.splitlines() if l.startswith("| `toy_shift` |"))
 
     target = build_dataset(pipe, raw, out, IN_MEMORY, stage="toy_scale").summaries
     assert target["toy_scale"].done == 6 and not target["toy_scale"].in_memory

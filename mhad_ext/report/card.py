@@ -113,16 +113,18 @@ def render_card(version_dir: str | Path) -> str:
 
     out += ["## How each stage transformed the data", ""]
     srows = []
+    in_memory = set(d.get("pipeline", {}).get("in_memory", []))   # computed, never stored
     for s in stages:
         info = d["stages"][s]
         params = ", ".join(f"{k}={v!r}" for k, v in sorted(info.get("params", {}).items())
                            if k not in _path_params(s)) or "–"
         srows.append([f"`{s}`", info.get("code_version", "?"), info.get("description", ""),
-                      params, len(_ok_rows(man, s))])
+                      params, "in memory, not stored" if s in in_memory and
+                      not _ok_rows(man, s) else len(_ok_rows(man, s))])
     out += [_table(["stage", "code version", "what it does", "parameters", "sequences"], srows), ""]
     for s in stages:
         spec = REGISTRY.get(s)       # None for an import's stage (mhad_ext import-published)
-        if spec is not None and spec.summarize:
+        if spec is not None and spec.summarize and _ok_rows(man, s):
             notes = spec.summarize({k: r.get("metrics", {}) for k, r in _ok_rows(man, s).items()})
             if notes:
                 out += [f"- `{s}`: " + "; ".join(n.strip() for n in notes)]
