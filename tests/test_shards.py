@@ -318,3 +318,23 @@ def test_the_low_level_reader_reads_what_h5pys_high_level_api_reads(tmp_path):
         assert _read_attr(f.id, "empty") is None
         with pytest.raises(KeyError):
             _read_attr(f.id, "absent")
+
+
+def test_set_attr_writes_what_h5pys_attrs_write_for_every_kind_of_value(tmp_path):
+    """Each kind of attribute value the low-level writer accepts gives the bytes of
+    ``obj.attrs[name] = value``: text, a list of text, numbers, numeric lists and arrays."""
+    from mhad_ext.shards.store import _set_attr
+
+    values = {"text": "Ü mm", "names": ["Hip", "Knee"], "int": 7, "float": 30.0,
+              "numbers": [1, 2, 3], "floats": (0.5, 1.5), "array": np.arange(4, dtype=np.int32),
+              "matrix": np.eye(2), "flag": np.bool_(True)}
+    for name, value in values.items():
+        fast, plain = tmp_path / f"fast_{name}.h5", tmp_path / f"plain_{name}.h5"
+        with h5py.File(fast, "w", track_order=True) as f:
+            _set_attr(f.id, name, value)
+        with h5py.File(plain, "w", track_order=True) as f:
+            if name == "names":
+                f.attrs.create(name, value, dtype=h5py.string_dtype())
+            else:
+                f.attrs[name] = value
+        assert fast.read_bytes() == plain.read_bytes(), name

@@ -302,7 +302,7 @@ def _set_attr(oid, name: str, value) -> None:
     does for the values a shard holds: a str, a list of str, a number or a numeric array."""
     if isinstance(value, str):
         space, data = _SCALAR, np.array(value, dtype=_STR)
-    elif isinstance(value, (list, tuple)):
+    elif isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value):
         data = np.array(value, dtype=_STR)
         space = h5s.create_simple(data.shape)
     else:
