@@ -505,6 +505,9 @@ def test_cli_in_memory_flag_is_the_pipeline_setting_and_status_shows_it(toy, cap
     printed = capsys.readouterr().out
     assert "toy_scale: 6 sequences: 6 in memory" in printed
     assert "toy_shift: 6 sequences: 6 up-to-date" in printed
+    assert main(["status", *common, "-v", "--set", "toy_shift.offset_mm=2.5"]) == 0
+    assert "the last build kept it in memory (pipeline.in_memory); pass --in-memory" in \
+        capsys.readouterr().out                   # without the flag: missing, and why
     assert main(["build", *common, "--in-memory", "toy_source"]) == 2
     assert "reads raw data" in capsys.readouterr().err
 

@@ -260,6 +260,9 @@ class Build:
                 return "failed", "failed last time: " + row.get("error", "").splitlines()[0]
             if row and row.get("status") == "ok":
                 return "missing", "shard file is missing"
+            if stage in self.manifest.data.get("pipeline", {}).get("in_memory", []):
+                return "missing", ("the last build kept it in memory (pipeline.in_memory); "
+                                   "pass --in-memory to keep it so")
             return "missing", "not built yet"
         stored = read_fingerprint(shard, seq_id)
         if stored is None:
