@@ -448,6 +448,8 @@ def test_in_memory_stages_that_cannot_be_are_refused_before_any_work(toy, names,
     pipe, raw, out = toy
     with pytest.raises(ConfigError, match=message):
         load_pipeline(pipe, [f"pipeline.in_memory={names}"])
+    with pytest.raises(ConfigError, match=message):
+        build_dataset(pipe, raw, out, f"pipeline.in_memory={names}")
     assert not out.exists()
 
 

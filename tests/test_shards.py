@@ -338,3 +338,16 @@ def test_set_attr_writes_what_h5pys_attrs_write_for_every_kind_of_value(tmp_path
             else:
                 f.attrs[name] = value
         assert fast.read_bytes() == plain.read_bytes(), name
+
+
+def test_an_empty_list_of_joint_names_is_stored_as_text_as_before(tmp_path):
+    """A list attribute is text whenever all its elements are (none included): the writer
+    stored joint_names with ``attrs.create(..., dtype=string_dtype())``, even when empty."""
+    from mhad_ext.shards.store import _set_attr
+
+    fast, plain = tmp_path / "fast.h5", tmp_path / "plain.h5"
+    with h5py.File(fast, "w") as f:
+        _set_attr(f.id, "joint_names", [])
+    with h5py.File(plain, "w") as f:
+        f.attrs.create("joint_names", [], dtype=h5py.string_dtype())
+    assert fast.read_bytes() == plain.read_bytes()

@@ -495,27 +495,22 @@ class Build:
         manifest."""
         if res.blocked:
             summ.blocked += 1
-        elif item.state == IN_MEMORY:      # no shard, so no manifest row: counted only
-            if res.ok:
-                ok.add((res.stage, res.seq_id))
-                summ.done += 1
-                summ.frames += res.n_frames
-                self._memory_metrics.setdefault(res.stage, {})[res.seq_id] = res.metrics
-            else:
-                summ.failed += 1
-                summ.failures.append((res.seq_id, res.error_path, res.error))
         elif res.ok:
             ok.add((res.stage, res.seq_id))
             summ.done += 1
             summ.frames += res.n_frames
-            self.manifest.set_row(res.stage, res.seq_id, ok_row(res, item.provenance))
+            if item.state == IN_MEMORY:    # no shard, so no manifest row: its metrics kept here
+                self._memory_metrics.setdefault(res.stage, {})[res.seq_id] = res.metrics
+            else:
+                self.manifest.set_row(res.stage, res.seq_id, ok_row(res, item.provenance))
         else:
             summ.failed += 1
             summ.failures.append((res.seq_id, res.error_path, res.error))
-            self.manifest.set_row(res.stage, res.seq_id, {
-                "status": "failed", "fingerprint": res.fingerprint,
-                "provenance": item.provenance, "shard": None, "error": res.error,
-                "error_path": res.error_path})
+            if item.state != IN_MEMORY:
+                self.manifest.set_row(res.stage, res.seq_id, {
+                    "status": "failed", "fingerprint": res.fingerprint,
+                    "provenance": item.provenance, "shard": None, "error": res.error,
+                    "error_path": res.error_path})
 
     def _save_manifest(self, written: set[str], compact: bool = False) -> float:
         """fsync the stage folders in ``written`` (emptied), so that the renames of the shards

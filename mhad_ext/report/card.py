@@ -118,9 +118,9 @@ def render_card(version_dir: str | Path) -> str:
         info = d["stages"][s]
         params = ", ".join(f"{k}={v!r}" for k, v in sorted(info.get("params", {}).items())
                            if k not in _path_params(s)) or "–"
+        n_ok = len(_ok_rows(man, s))
         srows.append([f"`{s}`", info.get("code_version", "?"), info.get("description", ""),
-                      params, "in memory, not stored" if s in in_memory and
-                      not _ok_rows(man, s) else len(_ok_rows(man, s))])
+                      params, "in memory, not stored" if s in in_memory and not n_ok else n_ok])
     out += [_table(["stage", "code version", "what it does", "parameters", "sequences"], srows), ""]
     for s in stages:
         spec = REGISTRY.get(s)       # None for an import's stage (mhad_ext import-published)

@@ -46,9 +46,9 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
             nan = np.isnan(a)
             if nan.any():                   # copied only to canonicalise NaNs
                 a = np.where(nan, np.array(np.nan, a.dtype), a)
-        a = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
+        a = a.astype(a.dtype.newbyteorder("<"), copy=False)
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.reshape(-1).view(np.uint8) if a.size else b"")   # its bytes, not a copy
+        h.update(a.reshape(-1).view(np.uint8))      # its bytes, not a copy
     return h.hexdigest()
 
 
@@ -299,10 +299,11 @@ def _dcpl(a: np.ndarray):
 
 def _set_attr(oid, name: str, value) -> None:
     """Create the attribute ``name`` of the object ``oid`` as ``obj.attrs[name] = value``
-    does for the values a shard holds: a str, a list of str, a number or a numeric array."""
+    does for the values a shard holds: a str, a list of str (joint names, text even when
+    empty, as ``attrs.create(..., dtype=string_dtype())``), a number or a numeric array."""
     if isinstance(value, str):
         space, data = _SCALAR, np.array(value, dtype=_STR)
-    elif isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value):
+    elif isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
         data = np.array(value, dtype=_STR)
         space = h5s.create_simple(data.shape)
     else:
@@ -463,13 +464,17 @@ def group_meta(g: h5py.Group, path) -> dict:
     consolidated pack (``shards/pack.py``) stores exactly this, so both read paths build their
     Sequences with :func:`sequence_from`.
     """
-    gid = g.id
-    missing = [a for a in GROUP_ATTRS if not h5a.exists(gid, a.encode())]
+    meta, missing = {}, []
+    for a in GROUP_ATTRS:                       # each attribute opened once
+        try:
+            meta[a] = _read_attr(g.id, a)
+        except KeyError:
+            missing.append(a)
     if missing:
         raise ShardError(f"group {g.name} lacks attributes {missing}", path=path,
                          fix="the shard is corrupt or from another tool; rebuild it with "
                          "`mhad_ext build`")
-    return {a: _read_attr(gid, a) for a in GROUP_ATTRS}
+    return meta
 
 
 def position_fields_of(meta: dict, group: str, path) -> tuple[str, ...]:
