@@ -4,7 +4,9 @@ Plain functions a test calls with its own arguments (``build_dataset``, ``make_t
 ``shared_data``, ``make_seq`` ...) live in tests/helpers.py; fixtures, where a test only needs
 the result, live here.
 """
+import fcntl
 import os
+import pickle
 import sys
 from pathlib import Path
 
@@ -24,16 +26,61 @@ import mhad_ext.stages  # noqa: E402
 mhad_ext.stages.load_stages()
 
 
+# --- the run: workers, the quick loop ---------------------------------------------------------
+
+MAX_WORKERS = 4
+"""``-n auto`` (pyproject.toml's addopts): one pytest-xdist worker per usable core, at most this
+many: each worker's peak is about 1.4 GB, and tests that start builds run two processes of their
+own. ``PYTEST_XDIST_AUTO_NUM_WORKERS=N`` sets another count, ``-n 0`` runs in one process."""
+
+
+def pytest_xdist_auto_num_workers(config):
+    env = os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS")
+    if env:
+        return int(env)
+    return max(1, min(MAX_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                      else os.cpu_count() or 1))
+
+
+SLOW_FIXTURES = {"default_build", "default_out", "dask_scheduler"}
+"""Fixtures that make every test using them ``slow``: the session's default build and its
+report (about 20 s) and the Dask cluster, which the quick loop (``-m "not slow"``) never starts."""
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 # --- builds ------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="session")
 def default_build(tmp_path_factory):
     """The default pipeline built once for the session on the embedded synthetic tree (as `make
     mhad-extended` does), with the evaluation report: (BuildResult, the lines it logged).
-    Read it only: tests that change a build make their own."""
+    Read it only: tests that change a build make their own.
+
+    Under pytest-xdist the workers share one build: the first to get here builds it in the
+    run's common temporary folder, the others wait on a lock and read what it wrote."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):       # one process: no one to share with
+        return _build_default(tmp_path_factory.mktemp("default_build"))
+    shared = tmp_path_factory.getbasetemp().parent / "default_build"
+    shared.mkdir(exist_ok=True)
+    done = shared / "result.pickle"
+    with open(shared / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            built = _build_default(shared / "out")
+            tmp = done.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(built))
+            os.replace(tmp, done)
+    return pickle.loads(done.read_bytes())
+
+
+def _build_default(out: Path):
     lines = []
-    result = build_dataset(None, None, tmp_path_factory.mktemp("default_build"), report=True,
-                           log=lines.append)
+    result = build_dataset(None, None, out, report=True, log=lines.append)
     assert result.ok, "\n".join(lines)
     return result, lines
 

@@ -78,6 +78,7 @@ def tiny(tmp_path, monkeypatch):
     return pipe, tree
 
 
+@pytest.mark.slow
 def test_status_checks_the_raw_folder_the_build_used(tiny, tmp_path, capsys):
     pipe, default_tree = tiny
     other = generate_tree(tmp_path / "other", {**TINY, "seed": 1}, log=lambda *a: None)
@@ -130,6 +131,7 @@ def test_status_of_the_default_build_loads_only_its_stages_and_neither_cv2_nor_o
     assert got["modules"] == sorted(f"mhad_ext.stages.{s}" for s in config.stages), got
 
 
+@pytest.mark.slow
 def test_progress_in_a_log_has_no_carriage_returns(tiny, tmp_path):
     """A build with its progress bars on, stderr to a file (as in CI or a batch job)."""
     pipe, tree = tiny

@@ -62,6 +62,7 @@ def test_train_brace_refuses_a_dataset_without_reference(tmp_path, capsys):
     assert "has no reference field" in err and "Fix:" in err and not (tmp_path / "b.pt").exists()
 
 
+@pytest.mark.slow
 def test_train_brace_then_enhance_scores_as_evaluates_brace_row(tmp_path, capsys):
     """The enhanced dataset keeps the reference: its positions score exactly as evaluate's
     brace row on the source (float32 storage aside)."""

@@ -219,6 +219,7 @@ def test_fewer_than_two_subjects_is_refused(tmp_path):
                          log=lambda *a: None)
 
 
+@pytest.mark.slow
 def test_sequences_shorter_than_the_window_fail_before_any_training(tmp_path, capsys):
     """60-frame sequences and the default 120-frame window: the error comes before BRACE or any
     autoencoder is trained, names the length and --ae-window, and following it works."""

@@ -420,6 +420,7 @@ def test_the_papers_table_1_per_joint_with_its_numbers_beside_ours():
     assert "(paper)" not in synthetic and "19.4" not in synthetic and "not set beside" in synthetic
 
 
+@pytest.mark.slow
 def test_a_method_with_a_many_function_runs_once_for_many_sequences(tmp_path):
     """run_methods_many (what `mhad_ext evaluate` calls) runs a method's ``many`` function once
     for the sequences of a chunk, with the same outputs as one call per sequence; its time is

@@ -168,6 +168,7 @@ def test_the_sparsity_term_penalises_the_weights_by_default_and_the_hidden_units
 
 # --- 4. bias removal after recovery: the paper protocol ----------------------------------------
 
+@pytest.mark.slow
 def test_paper_protocol_rows_remove_each_methods_bias_with_the_reference(tmp_path):
     from mhad_ext.methods.registry import Method
 
@@ -271,6 +272,7 @@ def test_tkf_paper_is_the_papers_rule_as_written_and_runs_by_default():
 
 # --- 6. nested tuning per fold -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_cross_subject_tunes_the_filters_on_the_training_subjects_only(tmp_path, monkeypatch):
     from mhad_ext.evaluation import run as run_module
     from mhad_ext.evaluation import tune_filter_params

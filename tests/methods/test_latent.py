@@ -243,6 +243,7 @@ def takes():
     return xs, masks
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bone_weight", [0.0, 1.0])
 def test_assisted_many_equals_one_call_per_sequence(model, takes, bone_weight):
     """The batched latent optimisation (short takes padded together, issue 14) solves each

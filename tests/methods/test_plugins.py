@@ -110,6 +110,7 @@ def _shift_mpjpe_mm(path) -> float:
     return float(np.concatenate(errors).mean())
 
 
+@pytest.mark.slow
 def test_mhad_ext_evaluate_scores_an_installed_method(plugin_on_path, tmp_path):
     src = noisy_dataset(tmp_path / "v", n=2, frames=90)
     assert main(["evaluate", str(src), "--methods", "raw,toy-shift", "--out",

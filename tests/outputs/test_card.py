@@ -65,6 +65,7 @@ def text(v):
     return v.decode() if isinstance(v, bytes) else v
 
 
+@pytest.mark.slow
 def test_croissant_is_valid_and_its_records_are_the_data(version, capsys):
     vdir, seqs = version
     pack = write_pack(vdir).path

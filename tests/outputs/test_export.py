@@ -232,6 +232,7 @@ def test_trc_header_line_names_the_columns_pandas_reads(dataset, tmp_path):
         np.testing.assert_allclose(xyz[m], x[m], rtol=0, atol=TOL_MM)
 
 
+@pytest.mark.slow
 def test_trc_header_is_opensims_and_opensim_reads_the_file(dataset, tmp_path):
     """OpenSim's own TRC writer lays out lines 4 and 5 as we do, byte for byte, and OpenSim's
     reader gets our markers, times (from 0), units, gaps and start time."""

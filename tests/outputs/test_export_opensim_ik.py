@@ -30,6 +30,8 @@ STAND_MM = {"MidHip": (0, 950, 0), "LHip": (0, 930, -90), "RHip": (0, 930, 90),
             "RWrist": (20, 850, 210)}
 FRAMES, FPS, KNEE_MAX_DEG = 30, 30.0, 50.0
 
+pytestmark = pytest.mark.slow          # OpenSim's inverse kinematics in subprocesses
+
 IK = """
 import json, sys
 import xml.etree.ElementTree as ET

@@ -125,6 +125,7 @@ def test_rear_import_says_how_far_the_rear_set_is_from_its_mocap(release, tmp_pa
         assert ("- The authors' rear set is far from its own mocap" in card) is says
 
 
+@pytest.mark.slow
 def test_an_evaluation_of_the_front_set_says_its_defaults_were_chosen_on_it(release, tmp_path):
     """The library defaults were chosen on the published S01 and S02: a plain evaluate says so
     before its tables; an evaluation of other data does not."""

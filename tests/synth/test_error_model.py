@@ -203,6 +203,7 @@ def high_rate_tree(tmp_path_factory):
     return root, cal, truths
 
 
+@pytest.mark.slow
 def test_small_tree_corruptions_at_their_rates(high_rate_tree):
     root, cal, truths = high_rate_tree
     n = sum(len(t["mocap_frame"]) for t in truths)
@@ -240,6 +241,7 @@ def test_small_tree_corruptions_at_their_rates(high_rate_tree):
     assert deeper[deeper[:, 0], 1].mean() > 0.8 and deeper[~deeper[:, 0], 1].mean() < 0.05
 
 
+@pytest.mark.slow
 def test_the_right_side_is_hidden_more_than_the_left(high_rate_tree):
     _, _, truths = high_rate_tree
     hidden = np.concatenate([t["hidden"] for t in truths])
@@ -436,6 +438,7 @@ RELEASE_EQUAL_FOOTING = {"mean_mm": 58.64, "median_mm": 40.29, "gross_fraction":
 BAND = {"mean_mm": 0.20, "median_mm": 0.25, "gross_fraction": 0.30}
 
 
+@pytest.mark.slow
 def test_release_figures_on_equal_footing():
     root = shared_data("mhad-d-mocap-dev")
     fit = _fit_script()

@@ -100,6 +100,7 @@ def _rear_or_colour(rel: str) -> bool:
     return rel.endswith(".ppm") or ("kin02" in rel.lower() and not rel.startswith("Calibration"))
 
 
+@pytest.mark.slow
 def test_parts_come_when_a_pipeline_reads_them(tmp_path, monkeypatch, capsys):
     """The default pipeline's tree holds the front Kinect's depth part and no rear or colour
     file; the rear pipeline adds the rear Kinect's part and a MediaPipe source the colour,
@@ -148,6 +149,7 @@ def test_parts_come_when_a_pipeline_reads_them(tmp_path, monkeypatch, capsys):
     assert states and {state for _, state in states} == {"up-to-date"}, states
 
 
+@pytest.mark.slow
 def test_bvh_joints_project_onto_the_rendered_body(tree):
     """At least 95 % of unoccluded joints land on the body in the K01 depth image (as the Kinect
     measures it: within the body's radius plus 3σ of the simulated depth noise and half a

@@ -133,6 +133,7 @@ def _upward(graph: dict[str, set[str]]) -> list[str]:
                   for m, deps in graph.items() for d in deps if _layer(d) > _layer(m))
 
 
+@pytest.mark.slow
 def test_every_import_points_down_the_layers():
     assert _upward(_graph()) == [], "\n".join(_upward(_graph()))
 

@@ -25,6 +25,7 @@ def _env(tmp_path) -> dict:
     return env
 
 
+@pytest.mark.slow
 def test_synthetic_generation_shows_each_take_and_the_log_keeps_the_order(tmp_path):
     """A build that first generates its synthetic tree, with stdout and stderr in one log: the
     line announcing the generation (stdout) comes before the per-take progress (stderr), which
@@ -61,6 +62,7 @@ def _spawn_workers(pid: int) -> list[int]:
     return [int(k) for k in kids if _is_worker(int(k))]
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_synthetic_generation_stops_the_workers_and_says_it_starts_again(tmp_path):
     out = tmp_path / "tree"
     p = subprocess.Popen([sys.executable, "-m", "mhad_ext", "synth", "--out", str(out),
@@ -130,6 +132,7 @@ def test_brace_fold_models_are_reused_when_trained_on_the_same_data(tmp_path, mo
     assert sum(ln.startswith("retraining") and "denoiser" in ln for ln in logged) == 2
 
 
+@pytest.mark.slow
 @needs_torch
 def test_cross_subject_evaluate_in_a_log_shows_each_fold_model_s_epochs(tmp_path):
     """``evaluate --cross-subject`` with its output in a log (not a terminal): a progress line
@@ -171,6 +174,7 @@ def test_enhanced_attrs_record_what_brace_was_trained_on_and_whether_in_sample(t
     assert got["S02_A01_R01"]["in_sample"] is False
 
 
+@pytest.mark.slow
 @needs_torch
 def test_the_report_says_when_the_given_autoencoder_is_in_sample(tmp_path):
     from mhad_ext.evaluation import evaluate_dataset

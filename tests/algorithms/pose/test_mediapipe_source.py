@@ -87,6 +87,7 @@ def test_missing_mediapipe_tells_how_to_install(monkeypatch):
 
 # --------------------------------------------------------------------------- with mediapipe
 
+@pytest.mark.slow
 def test_astronaut_gives_one_plausible_person():
     _mediapipe()
     skimage_data = pytest.importorskip("skimage.data", reason="scikit-image is not installed")
