@@ -116,6 +116,9 @@ def test_the_torch_commands_say_they_need_the_pytorch_step_first():
     assert "PyTorch" in before and "TORCH_SPEC" in before, before
 
 
+# in the README's order, in one process: a command reads what an earlier one wrote (brace.pt);
+# xdist_group keeps them on one pytest-xdist worker (--dist loadgroup, pyproject.toml)
+@pytest.mark.xdist_group("readme_commands")
 @pytest.mark.parametrize("argv", runnable_commands(), ids=lambda a: " ".join(a[1:4]))
 def test_readme_command_runs_as_written(argv, checkout, monkeypatch, capsys):
     if any(a in NEEDS_TORCH for a in argv):
