@@ -117,8 +117,7 @@ def test_the_torch_commands_say_they_need_the_pytorch_step_first():
 
 
 # in the README's order, in one process: a command reads what an earlier one wrote (brace.pt);
-# xdist_group keeps them on one pytest-xdist worker (--dist loadgroup, pyproject.toml)
-@pytest.mark.xdist_group("readme_commands")
+# pytest-xdist runs a file's tests on one worker in their order (--dist loadfile, pyproject.toml)
 @pytest.mark.parametrize("argv", runnable_commands(), ids=lambda a: " ".join(a[1:4]))
 def test_readme_command_runs_as_written(argv, checkout, monkeypatch, capsys):
     if any(a in NEEDS_TORCH for a in argv):
