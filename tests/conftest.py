@@ -47,10 +47,16 @@ SLOW_FIXTURES = {"default_build", "default_out", "dask_scheduler"}
 report (about 20 s) and the Dask cluster, which the quick loop (``-m "not slow"``) never starts."""
 
 
+FIRST_FOLDER = "system"
+"""Its files run first: they hold the longest tests (a wheel in a fresh venv, the README's
+commands), and one of them started last would keep one worker busy while the others idle."""
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+    items.sort(key=lambda item: item.path.parent.name != FIRST_FOLDER)     # stable: else as found
 
 
 # --- builds ------------------------------------------------------------------------------------
