@@ -168,9 +168,10 @@ def dask_scheduler(tmp_path_factory):
             address = client.scheduler.address
         yield address
     finally:
+        # the workers first, each gone before the scheduler is stopped: a worker whose
+        # scheduler is gone spends 30 s trying to reach it before it exits
         for p in reversed(procs):
             p.terminate()
-        for p in reversed(procs):
             try:
                 p.wait(30)
             except subprocess.TimeoutExpired:
