@@ -47,16 +47,23 @@ SLOW_FIXTURES = {"default_build", "default_out", "dask_scheduler"}
 report (about 20 s) and the Dask cluster, which the quick loop (``-m "not slow"``) never starts."""
 
 
-FIRST_FOLDER = "system"
-"""Its files run first: they hold the longest tests (a wheel in a fresh venv, the README's
-commands), and one of them started last would keep one worker busy while the others idle."""
+FIRST = ("system/test_wheel.py", "system/")
+"""The files that start first, in this order (pytest-xdist hands out whole files in collection
+order, pyproject.toml): the whole-system tests hold the longest ones, and one of them started
+last would keep one worker busy while the others idle. The wheel test (the longest) comes first:
+it needs no default build, so it runs while another worker builds the one the others share."""
+
+
+def _start_rank(item) -> int:
+    path = item.path.as_posix()
+    return next((i for i, part in enumerate(FIRST) if f"/tests/{part}" in path), len(FIRST))
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
-    items.sort(key=lambda item: item.path.parent.name != FIRST_FOLDER)     # stable: else as found
+    items.sort(key=_start_rank)                                       # stable: else as found
 
 
 # --- builds ------------------------------------------------------------------------------------
