@@ -25,7 +25,7 @@ def small_tree(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("tree") / "mhad"
     generate_tree(root, {"subjects": 1, "actions": 3, "seconds": 1.5, "seed": 5, "workers": 2,
                          "errors": "plain"},
-                  log=lambda *a: None)
+                  log=lambda *a: None, parts=["K01", "K01-colour"])   # colour: for MediaPipe
     return root
 
 

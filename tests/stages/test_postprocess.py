@@ -13,7 +13,7 @@ from mhad_ext.core.skeletons import MHAD16
 from mhad_ext.pipeline.stage import StageContext, get_stage
 from mhad_ext.shards.dataset import open_dataset
 from mhad_ext.stages.sync import reference_at_kinect_frames
-from mhad_ext.synth.tree import generate_tree
+from mhad_ext.synth.tree import DEFAULT_PARTS, generate_tree
 
 CHAIN = 'pipeline.stages=["mocap", "estimate", "hampel", "match", "sync", "register", "debias"]'
 TREE = {"subjects": 1, "actions": 3, "seconds": 1.5, "seed": 7, "workers": 2, "errors": "plain"}
@@ -30,9 +30,11 @@ def mean_error(ds_path, stage, field="positions"):
 @pytest.fixture(scope="module")
 def trees(tmp_path_factory):
     root = tmp_path_factory.mktemp("trees")
-    exact = generate_tree(root / "exact", TREE, log=lambda *a: None)
+    # the parts the default pipeline reads (the front Kinect's depth and OpenPose JSON)
+    exact = generate_tree(root / "exact", TREE, log=lambda *a: None, parts=DEFAULT_PARTS)
     drift = generate_tree(root / "drift", {**TREE, "calib_error_deg": 3.0,
-                                           "calib_error_mm": 40.0}, log=lambda *a: None)
+                                           "calib_error_mm": 40.0}, log=lambda *a: None,
+                          parts=DEFAULT_PARTS)
     return exact, drift
 
 

@@ -196,7 +196,8 @@ def high_rate_tree(tmp_path_factory):
     mp.setenv(CALIBRATION_ENV, str(path))
     try:
         root = generate_tree(base / "tree", {"subjects": 1, "actions": 2, "seconds": 6.0,
-                                             "kinects": ["K01"], "workers": 1}, log=lambda *a: None)
+                                             "kinects": ["K01"], "workers": 1}, log=lambda *a: None,
+                             parts=["K01"])                        # depth and OpenPose, no colour
         truths = [dict(np.load(p)) for p in sorted((root / "Truth").glob("*.npz"))]
     finally:
         mp.undo()
