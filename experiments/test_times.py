@@ -4,17 +4,17 @@
     python experiments/test_times.py [--out experiments/results/test_times.json] [-- PYTEST ARGS]
     python experiments/test_times.py --quick [--peer DIR] [--out ...] [-- PYTEST ARGS]
 
-By default it runs ``python -m pytest -q`` once with a JUnit report and records the wall time,
-the CPU time (user + system of pytest and every process it waited for) and the load average
-before and after. The quick loop's time is then the sum of the JUnit times (setup, call and
-teardown) of the tests that ``-m "not slow"`` selects, read with ``pytest --collect-only``: what
-that loop spends in its tests, without the start-up of pytest (a few seconds), on the same load.
+By default it runs ``python -m pytest -q`` once with a JUnit report (pyproject.toml's addopts
+spread it over pytest-xdist workers, one per core), records its wall time, its CPU time (user +
+system of pytest and every process it waited for) and the load average before and after, then
+runs the quick loop ``python -m pytest -q -m "not slow"`` the same way and records its wall and
+CPU time: what a developer waits for, collection and the session fixtures included.
 
-``--quick`` runs the quick loop itself (``pytest -q -m "not slow"``: collection and the session
-fixtures included) and writes experiments/results/test_times_quick.json. ``--peer DIR`` runs the
-same command at the same time in DIR, a source tree of another commit (e.g. ``git archive``
-of the commit before a change, unpacked), so that both share one load: the CPU-time ratio of
-the two is the figure to compare on a shared machine, where wall times follow the load.
+``--quick`` runs only the quick loop and writes experiments/results/test_times_quick.json.
+``--peer DIR`` runs the same command at the same time in DIR, a source tree of another commit
+(e.g. ``git archive`` of the commit before a change, unpacked), so that both share one load:
+the CPU-time ratio of the two is the figure to compare on a shared machine, where wall times
+follow the load.
 """
 from __future__ import annotations
 
@@ -160,6 +160,12 @@ def main(argv=None) -> int:
         times = junit_times(report)
         summary = ET.parse(report).getroot()
         suite = summary if summary.tag == "testsuite" else summary.find("testsuite")
+        logs = {"quick": Path(tmp) / "quick.log"}
+        t1 = time.perf_counter()
+        quick_run = finish({"quick": start(REPO, ["-m", "not slow", *args.pytest_args],
+                                           Path(tmp) / "quick" / "basetemp", logs["quick"])},
+                           t1, logs)["quick"]
+        load_end = os.getloadavg()
     result = {
         "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "host": {**host(), "load_average_before": [round(v, 2) for v in load_before],
@@ -169,14 +175,28 @@ def main(argv=None) -> int:
         "errors": int(suite.get("errors")), "skipped": int(suite.get("skipped")),
         "make_test_wall_s": round(wall, 1),
         "make_test_cpu_s": round(cpu, 1),
+        "xdist_workers": xdist_workers(),
         "quick_loop_tests": len(quick_ids & set(times)),
-        "quick_loop_s": round(sum(t for k, t in times.items() if k in quick_ids), 1),
+        "quick_loop_wall_s": quick_run["wall_s"],
+        "quick_loop_cpu_s": quick_run["cpu_s"],
+        "quick_loop_exit_status": quick_run["pytest_exit_status"],
+        "quick_loop_summary": quick_run["summary"],
+        "load_average_after_quick_loop": [round(v, 2) for v in load_end],
         "slowest_s": dict(sorted(((k, round(t, 1)) for k, t in times.items()),
                                  key=lambda kv: -kv[1])[:10]),
     }
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
-    return r.returncode
+    return r.returncode or quick_run["pytest_exit_status"]
+
+
+def xdist_workers() -> int | None:
+    """How many pytest-xdist workers ``-n auto`` starts here (tests/conftest.py's rule), or None
+    when pytest-xdist is not installed."""
+    out = subprocess.run([sys.executable, "-c", "import os, sys; sys.path.insert(0, 'tests'); "
+                          "import conftest; print(conftest.pytest_xdist_auto_num_workers(None))"],
+                         cwd=REPO, capture_output=True, text=True)
+    return int(out.stdout) if out.returncode == 0 and out.stdout.strip().isdigit() else None
 
 
 if __name__ == "__main__":

@@ -34,12 +34,32 @@ many: each worker's peak is about 1.4 GB, and tests that start builds run two pr
 own. ``PYTEST_XDIST_AUTO_NUM_WORKERS=N`` sets another count, ``-n 0`` runs in one process."""
 
 
+def _cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def pytest_xdist_auto_num_workers(config):
     env = os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS")
     if env:
         return int(env)
-    return max(1, min(MAX_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                      else os.cpu_count() or 1))
+    return max(1, min(MAX_WORKERS, _cores()))
+
+
+def pytest_configure(config):
+    """In a pytest-xdist worker, PyTorch gets the worker's share of the cores (one thread with
+    two workers on two cores): with its default, a thread per core in every worker, the
+    workers' threads spin waiting on each other, and the suite needs about a fifth more CPU.
+    Tests that need a given count set it themselves (one_torch_thread)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if workers > 1:
+        try:
+            import torch
+        except ImportError:
+            return
+        torch.set_num_threads(max(1, _cores() // workers))
 
 
 SLOW_FIXTURES = {"default_build", "default_out", "dask_scheduler"}
