@@ -290,6 +290,8 @@ class BlockDecoder:
         # correlation = product with the conjugate spectrum; (F, hidden, 2 · channels)
         self.spectrum = torch.fft.rfft(phased.reshape(2 * n_channels, n_hidden, self.taps),
                                        n=DECODE_FFT_FRAMES).conj().permute(2, 1, 0).contiguous()
+        # its conjugate transpose, which the gradient multiplies by (made once: _Product)
+        self.spectrum_h = self.spectrum.mH.resolve_conj().contiguous()
         self.n_channels = n_channels
 
     def __call__(self, units: torch.Tensor) -> torch.Tensor:
@@ -298,14 +300,34 @@ class BlockDecoder:
         n_blocks = -(-s // self.block)
         padded = torch.nn.functional.pad(units, (-self.first, n_blocks * self.block - s
                                                  + self.taps - 1 + self.first))
-        blocks = padded.unfold(2, DECODE_FFT_FRAMES, self.block)       # (B, H, n_blocks, N)
+        # (B, H, n_blocks, N); one block (a take of up to 2 · block frames) is the padded units
+        # as they are, whose gradient is free, where unfold's allocates and adds
+        blocks = (padded.unsqueeze(2) if n_blocks == 1 else
+                  padded.unfold(2, DECODE_FFT_FRAMES, self.block))
         spec = torch.fft.rfft(blocks, n=DECODE_FFT_FRAMES)             # (B, H, n_blocks, F)
         spec = spec.permute(3, 0, 2, 1).reshape(spec.shape[3], b * n_blocks, h)
-        out = torch.matmul(spec, self.spectrum)                        # (F, B·blocks, 2C)
+        out = _Product.apply(spec, self.spectrum, self.spectrum_h)     # (F, B·blocks, 2C)
         out = out.reshape(-1, b, n_blocks, 2 * self.n_channels).permute(1, 3, 2, 0)
         y = torch.fft.irfft(out, n=DECODE_FFT_FRAMES)[..., :self.block]
         y = y.reshape(b, 2, self.n_channels, n_blocks * self.block)[..., :s]
         return y.permute(0, 2, 3, 1).reshape(b, self.n_channels, 2 * s)
+
+
+class _Product(torch.autograd.Function):
+    """``spec @ kernel``, with its gradient against ``spec``, ``grad @ kernel_h``, from the
+    conjugate transpose ``kernel_h`` made once: PyTorch's own gradient of the product is the
+    same arithmetic, but materialises the kernel's conjugate transpose at every Adam step. No
+    gradient reaches the kernel."""
+
+    @staticmethod
+    def forward(ctx, spec, kernel, kernel_h):
+        ctx.save_for_backward(kernel_h)
+        return torch.matmul(spec, kernel)
+
+    @staticmethod
+    def backward(ctx, grad):
+        kernel_h, = ctx.saved_tensors
+        return torch.matmul(grad, kernel_h), None, None
 
 
 def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: float,
