@@ -192,8 +192,7 @@ def test_sync_picks_frames_before_mapping_them_with_the_same_result(bvh_toe, bvh
     """The sync stage maps only the mocap frames the correspondences pick to MHAD16; its
     reference must equal the plain way, every frame mapped first, exactly (NaN and missing,
     out-of-range and far-off correspondences included)."""
-    from mhad_ext.core.skeletons import MHAD_BVH
-    from mhad_ext.core.skeletons import bvh_to_mhad16
+    from mhad_ext.core.skeletons import MHAD_BVH, bvh_to_mhad16
 
     rng = np.random.default_rng(3)
     n_kin = 40
