@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.fft import next_fast_len
 
 from .ae_network import Frame, fill_gaps, valid_samples
 from .autoencoder import (
@@ -257,39 +258,46 @@ def _latent_problem(x, mask, model: MotionModel, target, hip_height_mm, bone_len
 
 
 DECODE_FFT_FRAMES = 128
-"""FFT length [hidden-unit frames] of :class:`BlockDecoder`'s blocks (a power of two; each
-block yields this minus the kernel's 12 frames of overlap)."""
+"""Longest FFT [hidden-unit frames] of :class:`BlockDecoder`'s blocks; each block yields its
+FFT length minus the kernel's 12 frames of overlap."""
 
 
 class BlockDecoder:
     """The decoder's stride-2 transposed convolution (:meth:`~.autoencoder.ConvAutoencoder.
     unpooled_kernel`, padding ``padding``) done by FFT in overlapping blocks, for the latent
-    optimisation's Adam loop, where the decode and its gradient take nearly all of the time
-    (issue 26.3).
+    optimisation's Adam loop, where the decode and its gradient take nearly all of the time.
 
     Output frame 2s + p (phase p = 0, 1) is a correlation of the hidden units with the kernel
     taps of that phase: 13 taps per phase and 256 × 51 channels for the paper's network. In
     the frequency domain each block costs one 256 × 102 complex product per frequency instead
-    of 13 real ones per frame (overlap-save: blocks of :data:`DECODE_FFT_FRAMES` − 12 outputs,
-    zero padding at both ends, so no wrap-around). The result equals
-    ``conv_transpose1d(units, kernel, stride=2, padding=padding)`` to float32 rounding
-    (tests/methods/test_latent.py compares them, 1e-5 of the output's scale); the gradient is
-    PyTorch's own of the FFTs and products. Its cost against the direct form:
+    of 13 real ones per frame (overlap-save: zero padding at both ends, so no wrap-around).
+    The blocks are sized for ``n_units`` hidden-unit frames (the batch's longest take): as few
+    as FFTs of at most :data:`DECODE_FFT_FRAMES` allow, each the shortest fast FFT length that
+    holds its share, so a short take is not padded to a full block (the products' cost is
+    proportional to the frequencies); None: full blocks. Any length decodes correctly. The
+    result equals ``conv_transpose1d(units, kernel, stride=2, padding=padding)`` to float32
+    rounding (tests/methods/test_latent.py compares them, 1e-5 of the output's scale); the
+    gradient is the adjoint of the same FFTs and products. Its cost against the direct form:
     ``adam_step_decode_and_gradient`` in bench/results/latent.json."""
 
-    def __init__(self, kernel: torch.Tensor, padding: int):
+    def __init__(self, kernel: torch.Tensor, padding: int, n_units: int | None = None):
         n_hidden, n_channels, taps = kernel.shape
         offsets = {(p, m): (p + padding - m) // 2 for p in (0, 1) for m in range(taps)
                    if (p + padding - m) % 2 == 0}            # output 2s + p reads unit s + offset
         self.first, last = min(offsets.values()), max(offsets.values())
         self.taps = last - self.first + 1
-        self.block = DECODE_FFT_FRAMES - self.taps + 1
+        self.n_fft = DECODE_FFT_FRAMES
+        if n_units is not None:
+            n_blocks = -(-max(int(n_units), 1) // (DECODE_FFT_FRAMES - self.taps + 1))
+            share = -(-max(int(n_units), 1) // n_blocks)
+            self.n_fft = next_fast_len(share + self.taps - 1, real=True)
+        self.block = self.n_fft - self.taps + 1
         phased = torch.zeros(2, n_channels, n_hidden, self.taps, dtype=kernel.dtype)
         for (p, m), o in offsets.items():
             phased[p, :, :, o - self.first] = kernel[:, :, m].T
         # correlation = product with the conjugate spectrum; (F, hidden, 2 · channels)
         self.spectrum = torch.fft.rfft(phased.reshape(2 * n_channels, n_hidden, self.taps),
-                                       n=DECODE_FFT_FRAMES).conj().permute(2, 1, 0).contiguous()
+                                       n=self.n_fft).conj().permute(2, 1, 0).contiguous()
         # its conjugate transpose, which the gradient multiplies by (made once: _Product)
         self.spectrum_h = self.spectrum.mH.resolve_conj().contiguous()
         self.n_channels = n_channels
@@ -303,12 +311,12 @@ class BlockDecoder:
         # (B, H, n_blocks, N); one block (a take of up to 2 · block frames) is the padded units
         # as they are, whose gradient is free, where unfold's allocates and adds
         blocks = (padded.unsqueeze(2) if n_blocks == 1 else
-                  padded.unfold(2, DECODE_FFT_FRAMES, self.block))
-        spec = torch.fft.rfft(blocks, n=DECODE_FFT_FRAMES)             # (B, H, n_blocks, F)
+                  padded.unfold(2, self.n_fft, self.block))
+        spec = torch.fft.rfft(blocks, n=self.n_fft)                    # (B, H, n_blocks, F)
         spec = spec.permute(3, 0, 2, 1).reshape(spec.shape[3], b * n_blocks, h)
         out = _Product.apply(spec, self.spectrum, self.spectrum_h)     # (F, B·blocks, 2C)
         out = out.reshape(-1, b, n_blocks, 2 * self.n_channels).permute(1, 3, 2, 0)
-        y = torch.fft.irfft(out, n=DECODE_FFT_FRAMES)[..., :self.block]
+        y = torch.fft.irfft(out, n=self.n_fft)[..., :self.block]
         y = y.reshape(b, 2, self.n_channels, n_blocks * self.block)[..., :s]
         return y.permute(0, 2, 3, 1).reshape(b, self.n_channels, 2 * s)
 
@@ -348,7 +356,7 @@ def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: 
     to_mean = torch.tensor([p.to_mean_mm2 for p in problems], dtype=dtype)
     with torch.no_grad():
         kernel = net.unpooled_kernel()
-        fast = BlockDecoder(kernel, net.width // 2)
+        fast = BlockDecoder(kernel, net.width // 2, width // 2)
         bias = net.encoder.bias.detach()[None, :, None]
 
     def decode(units, steps=True):

@@ -283,10 +283,12 @@ def test_assisted_many_checks_its_lists(model, takes):
 
 @pytest.mark.parametrize("width", [25, 15])
 def test_block_decoder_is_the_transposed_convolution(width):
-    """The FFT decoder of the latent loop (issue 26.3) against PyTorch's own stride-2
-    transposed convolution, values and gradient, for the paper's filter width and an odd
-    padding, at lengths shorter than, equal to and longer than one block. Tolerance: 1e-5 of
-    the output's scale in float32, 1e-10 in float64 (FFT rounding, not an approximation)."""
+    """The FFT decoder of the latent loop against PyTorch's own stride-2 transposed
+    convolution, values and gradient, for the paper's filter width and an odd padding, at
+    lengths shorter than, equal to and longer than one block, with full blocks and with blocks
+    sized to the take (and to a shorter one, so a longer take needs more of them). Tolerance:
+    1e-5 of the output's scale in float32, 1e-10 in float64 (FFT rounding, not an
+    approximation)."""
     from mhad_ext.methods.autoencoder import ConvAutoencoder
     from mhad_ext.methods.latent import DECODE_FFT_FRAMES, BlockDecoder
 
@@ -296,18 +298,51 @@ def test_block_decoder_is_the_transposed_convolution(width):
     block = BlockDecoder(kernel, width // 2).block
     for dtype, rel in ((torch.float32, 1e-5), (torch.float64, 1e-10)):
         k = kernel.to(dtype)
-        decode = BlockDecoder(k, width // 2)
         for s in (1, 6, block, block + 1, DECODE_FFT_FRAMES, 3 * block + 5):
             units = torch.rand(3, 32, s, dtype=dtype, requires_grad=True)
             ref = torch.nn.functional.conv_transpose1d(units, k, stride=2, padding=width // 2)
-            got = decode(units)
-            assert got.shape == ref.shape == (3, 51, 2 * s)
-            scale = ref.abs().max().item()
-            assert (got - ref).abs().max().item() <= rel * scale, (dtype, s)
             weights = torch.randn_like(ref)
             g_ref, = torch.autograd.grad((ref * weights).sum(), units)
-            g_got, = torch.autograd.grad((got * weights).sum(), units)
-            assert (g_got - g_ref).abs().max().item() <= rel * g_ref.abs().max().item()
+            for decode in (BlockDecoder(k, width // 2), BlockDecoder(k, width // 2, s),
+                           BlockDecoder(k, width // 2, 7)):
+                got = decode(units)
+                assert got.shape == ref.shape == (3, 51, 2 * s)
+                scale = ref.abs().max().item()
+                assert (got - ref).abs().max().item() <= rel * scale, (dtype, s, decode.n_fft)
+                g_got, = torch.autograd.grad((got * weights).sum(), units)
+                assert (g_got - g_ref).abs().max().item() <= rel * g_ref.abs().max().item()
+
+
+def test_block_decoder_sizes_its_blocks_to_the_take():
+    """Blocks sized to a take: the fewest FFTs of at most DECODE_FFT_FRAMES, each the shortest
+    length of only the factors 2, 3 and 5 (fast FFTs) that holds the take's share and the
+    kernel's overlap, so a short take or one just over a block is not padded to full blocks."""
+    from mhad_ext.methods.autoencoder import ConvAutoencoder
+    from mhad_ext.methods.latent import DECODE_FFT_FRAMES, BlockDecoder
+
+    kernel = ConvAutoencoder(51, 8, 25).unpooled_kernel().detach()
+    full = BlockDecoder(kernel, 12)
+    overlap = full.taps - 1
+    assert full.n_fft == DECODE_FFT_FRAMES
+    for units in (1, 30, 50, full.block - 1, full.block, full.block + 1, 3 * full.block + 5):
+        n_blocks = -(-units // full.block)
+        need = -(-units // n_blocks) + overlap
+        smooth = [n for n in range(need, DECODE_FFT_FRAMES + 1)
+                  if n // (2 ** _power(n, 2) * 3 ** _power(n, 3) * 5 ** _power(n, 5)) == 1]
+        sized = BlockDecoder(kernel, 12, units)
+        assert sized.n_fft == smooth[0], units
+        assert n_blocks * sized.block >= units
+    assert BlockDecoder(kernel, 12, 50).n_fft == 64            # 50 + 12 = 62 → 64, not 128
+    assert BlockDecoder(kernel, 12, full.block + 1).n_fft == 72  # two blocks of 59 + 12 → 72
+
+
+def _power(n: int, p: int) -> int:
+    """The exponent of the prime p in n."""
+    k = 0
+    while n % p == 0:
+        n //= p
+        k += 1
+    return k
 
 
 @pytest.mark.parametrize("tobit", [False, True])
