@@ -53,10 +53,16 @@ def synthetic_model(seed=0):
 
 def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     """CPU time [ms, best of ``repeats`` × 4, 1 thread] of one latent Adam step's decode and
-    its gradient at evaluate's batch shape (``takes`` × ``frames``; issue 26.3: nearly all of a
-    step), done directly (the stride-2 transposed
-    convolution) and by :class:`~mhad_ext.methods.latent.BlockDecoder`; CPU time, not wall,
-    because the machine is shared."""
+    its gradient at evaluate's batch shape (``takes`` × ``frames``; nearly all of a step), done
+    directly (the stride-2 transposed convolution) and by
+    :class:`~mhad_ext.methods.latent.BlockDecoder` with full blocks and with blocks sized to the
+    take (what the latent loop uses); CPU time, not wall, because the machine is shared.
+
+    Also the floor the decoder's arithmetic sets: the complex product of the sized blocks
+    alone (one per step forward, one of the same size for the gradient), its rate [GFLOP/s, 8
+    real flops per complex multiply-add] against a 1024² real float32 matrix product on the
+    same core in the same run (about what one core multiplies at best), and the ms per frame
+    that the products of the default 50 Adam steps alone would take."""
     import torch
     import torch.nn.functional as F
 
@@ -68,6 +74,7 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     with torch.no_grad():
         kernel = net.unpooled_kernel()
     fast = BlockDecoder(kernel, net.width // 2)
+    sized = BlockDecoder(kernel, net.width // 2, frames // 2)
     units = torch.rand(takes, net.n_hidden, frames // 2, generator=torch.Generator().manual_seed(0))
     target = torch.zeros(takes, net.n_channels, 2 * (frames // 2))
 
@@ -78,20 +85,43 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
         u = units.clone().requires_grad_(True)
         ((decode(u) - target) ** 2).sum().backward()
 
+    n_blocks = -(-(frames // 2) // sized.block)
+    spec = torch.randn(sized.spectrum.shape[0], takes * n_blocks, net.n_hidden,
+                       dtype=sized.spectrum.dtype, generator=torch.Generator().manual_seed(1))
+    square = torch.rand(1024, 1024, generator=torch.Generator().manual_seed(2))
+
+    def cpu_s(func):
+        c0 = time.process_time()
+        func()
+        return time.process_time() - c0
+
     best = {}
-    for name, decode in (("direct", direct), ("fft_blocks", fast)) * 2:
+    runs = (("direct", lambda: step(direct)), ("fft_blocks", lambda: step(fast)),
+            ("fft_sized_blocks", lambda: step(sized)),
+            ("product", lambda: torch.matmul(spec, sized.spectrum)),
+            ("sgemm_1024", lambda: torch.mm(square, square)))
+    for name, func in runs * 2:
         for _ in range(repeats * 2):
-            c0 = time.process_time()
-            step(decode)
-            best[name] = min(best.get(name, float("inf")), time.process_time() - c0)
+            best[name] = min(best.get(name, float("inf")), cpu_s(func))
     with torch.no_grad():
-        ref, got = direct(units), fast(units)
+        ref, got, got_sized = direct(units), fast(units), sized(units)
     torch.set_num_threads(threads)
+    product_gflop = 8 * spec.shape[0] * spec.shape[1] * net.n_hidden * sized.spectrum.shape[2] / 1e9
     return {"takes": takes, "frames_per_take": frames, "direct_cpu_ms": 1000 * best["direct"],
             "fft_blocks_cpu_ms": 1000 * best["fft_blocks"],
+            "fft_sized_blocks_cpu_ms": 1000 * best["fft_sized_blocks"],
+            "sized_n_fft": sized.n_fft, "sized_blocks_per_take": n_blocks,
             "direct_over_fft": best["direct"] / best["fft_blocks"],
+            "fft_over_fft_sized": best["fft_blocks"] / best["fft_sized_blocks"],
             "max_abs_difference": float((ref - got).abs().max()),
-            "output_scale": float(ref.abs().max())}
+            "max_abs_difference_sized": float((ref - got_sized).abs().max()),
+            "output_scale": float(ref.abs().max()),
+            "product_cpu_ms": 1000 * best["product"],
+            "product_gflops": product_gflop / best["product"],
+            "sgemm_1024_gflops": 2 * 1024 ** 3 / 1e9 / best["sgemm_1024"],
+            "products_share_of_step": 2 * best["product"] / best["fft_sized_blocks"],
+            "products_of_50_steps_ms_per_frame":
+                1000 * 50 * 2 * best["product"] / (takes * 2 * (frames // 2))}
 
 
 def fewer_steps_mm(model, x, steps) -> dict:
@@ -200,7 +230,12 @@ def main(argv=None) -> int:
           f"{adam_step['frames_per_take']} frames, 1 thread, CPU ms: direct "
           f"{adam_step['direct_cpu_ms']:.1f}, FFT blocks {adam_step['fft_blocks_cpu_ms']:.1f} "
           f"(×{adam_step['direct_over_fft']:.2f}; max |diff| {adam_step['max_abs_difference']:.2g}"
-          f" of {adam_step['output_scale']:.3g})")
+          f" of {adam_step['output_scale']:.3g}), sized FFT blocks "
+          f"{adam_step['fft_sized_blocks_cpu_ms']:.1f}; its complex products "
+          f"{adam_step['product_gflops']:.0f} GFLOP/s (a 1024² sgemm "
+          f"{adam_step['sgemm_1024_gflops']:.0f}), {100 * adam_step['products_share_of_step']:.0f} "
+          f"% of the step, {adam_step['products_of_50_steps_ms_per_frame']:.3f} ms/frame at 50 "
+          "steps")
     print("TKF-A after k of 50 steps, RMS change from 50 steps [mm]: "
           + ", ".join(f"k={k}: {v:.2f}" for k, v in converged.items()))
     print(f"TKF-A: {tkf_a_ms:.3f} ms/frame (target ≤ {TARGET_MS_PER_FRAME}; paper "

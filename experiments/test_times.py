@@ -12,7 +12,8 @@ CPU time: what a developer waits for, collection and the session fixtures includ
 
 ``--quick`` runs only the quick loop and writes experiments/results/test_times_quick.json.
 ``--peer DIR`` runs the same command at the same time in DIR, a source tree of another commit
-(e.g. ``git archive`` of the commit before a change, unpacked), so that both share one load:
+(a ``git clone`` checked out at the commit before a change: tests/system/test_docs.py runs
+``git ls-files``, which an unpacked ``git archive`` fails), so that both share one load:
 the CPU-time ratio of the two is the figure to compare on a shared machine, where wall times
 follow the load.
 """
