@@ -85,6 +85,7 @@ def dataset(tmp_path_factory):
     return published_like(tmp_path_factory.mktemp("xs") / "v")
 
 
+@pytest.mark.slow
 def test_each_fold_trains_on_the_other_subject_only(dataset, tmp_path):
     ds = open_dataset(dataset)
     cmu = cmu_like_shard(tmp_path / "cmu.h5")   # CMU's subject 1 is not MHAD's S01

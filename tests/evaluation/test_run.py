@@ -564,6 +564,7 @@ def _assert_close(a, b, tol: float, where) -> None:
         assert a == b, where
 
 
+@pytest.mark.slow
 def test_evaluate_and_enhance_name_a_scheduler_that_does_not_answer(tmp_path, capsys):
     """A --scheduler that does not answer (or a wrong combination of options) is a one-line
     error naming the address and the fix; nothing is written."""

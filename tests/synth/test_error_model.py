@@ -380,6 +380,7 @@ def _quiet(**kw) -> SimParams:
                      outlier_rate=0.0, swap_rate=0.0, edge_jitter_rate=0.0, **kw)
 
 
+@pytest.mark.slow
 def test_keypoints_on_the_background_read_the_room_and_noise_stays_on_the_limb():
     n = 1500
     JJ, depths = _rendered_tpose(n)

@@ -98,6 +98,7 @@ def test_ctrl_c_during_synthetic_generation_stops_the_workers_and_says_it_starts
 needs_torch = pytest.mark.skipif(torch_import_error() is not None, reason="needs PyTorch")
 
 
+@pytest.mark.slow
 @needs_torch
 def test_brace_fold_models_are_reused_when_trained_on_the_same_data(tmp_path, monkeypatch):
     from mhad_ext.evaluation.cross_subject import cross_subject_brace
