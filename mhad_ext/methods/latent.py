@@ -288,9 +288,9 @@ class BlockDecoder:
         self.taps = last - self.first + 1
         self.n_fft = DECODE_FFT_FRAMES
         if n_units is not None:
-            n_blocks = -(-max(int(n_units), 1) // (DECODE_FFT_FRAMES - self.taps + 1))
-            share = -(-max(int(n_units), 1) // n_blocks)
-            self.n_fft = next_fast_len(share + self.taps - 1, real=True)
+            n_units = max(int(n_units), 1)
+            n_blocks = -(-n_units // (DECODE_FFT_FRAMES - self.taps + 1))
+            self.n_fft = next_fast_len(-(-n_units // n_blocks) + self.taps - 1, real=True)
         self.block = self.n_fft - self.taps + 1
         phased = torch.zeros(2, n_channels, n_hidden, self.taps, dtype=kernel.dtype)
         for (p, m), o in offsets.items():

@@ -27,7 +27,7 @@ from mhad_ext.synth.error_model import (
 from mhad_ext.synth.openpose_sim import KEYPOINT_RADIUS_MM, SimParams, simulate_keypoints
 from mhad_ext.synth.render import HOLE_PARTS, KinectDepth, measure_depth, render_frame
 from mhad_ext.synth.runs import check_run_params, run_lengths, run_mask
-from mhad_ext.synth.tree import generate_tree, synthetic_params, take_lengths_s
+from mhad_ext.synth.tree import DEFAULT_PARTS, generate_tree, synthetic_params, take_lengths_s
 
 K01 = kinect_camera("K01")
 K = BODY_25.index
@@ -197,7 +197,7 @@ def high_rate_tree(tmp_path_factory):
     try:
         root = generate_tree(base / "tree", {"subjects": 1, "actions": 2, "seconds": 6.0,
                                              "kinects": ["K01"], "workers": 1}, log=lambda *a: None,
-                             parts=["K01"])                        # depth and OpenPose, no colour
+                             parts=DEFAULT_PARTS)                  # depth and OpenPose, no colour
         truths = [dict(np.load(p)) for p in sorted((root / "Truth").glob("*.npz"))]
     finally:
         mp.undo()
