@@ -41,6 +41,7 @@ def add_arguments(n: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     """``mhad_ext enhance PATH --method NAME [--model M] [--brace-model B] [--out DIR]``."""
     from ..core.errors import ConfigError
+    from ..methods.registry import model_needs_torch
     from ..shards.dataset import open_dataset
     from ..stages.enhance import enhance_config
     from ..stages.runner import build
@@ -52,10 +53,11 @@ def run(args) -> int:
     from ..evaluation.run import MODEL_KINDS
 
     given = {k: getattr(args, model_flag_dest(k.flag)) or "" for k in MODEL_KINDS.values()}
-    if any(given.values()):
+    torch_flags = [k.flag for k, v in given.items() if v and model_needs_torch(k.kind)]
+    if torch_flags:
         from ..methods import require_torch
 
-        require_torch("enhance " + " / ".join(k.flag for k, v in given.items() if v))
+        require_torch("enhance " + " / ".join(torch_flags))
     source = open_dataset(args.path, stage=args.stage)
     params = {k.param: v for k, v in given.items()}
     if args.max_gap_s is not None:

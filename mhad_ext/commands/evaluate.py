@@ -66,7 +66,13 @@ def run(args) -> int:
     from ..core.errors import ConfigError
     from ..evaluation import evaluate_dataset
     from ..methods import require_torch
-    from ..methods.registry import DEFAULT_METHODS, check_method_names, method_names, needs_of
+    from ..methods.registry import (
+        DEFAULT_METHODS,
+        check_method_names,
+        method_names,
+        model_needs_torch,
+        needs_of,
+    )
 
     if (args.ae_train or args.ae_epochs is not None or args.ae_augment_yaw
             or args.ae_window is not None) and not args.cross_subject:
@@ -103,7 +109,7 @@ def run(args) -> int:
 
     given = {k.kind: getattr(args, model_flag_dest(k.flag)) for k in MODEL_KINDS.values()}
     for k in MODEL_KINDS.values():
-        if given[k.kind]:
+        if given[k.kind] and model_needs_torch(k.kind):
             require_torch(f"evaluate {k.flag}")
     to_train = sorted({kind for m in methods for kind in needs_of(m) if not given.get(kind)})
     if args.cross_subject and to_train:

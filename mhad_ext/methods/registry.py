@@ -164,6 +164,13 @@ def needs_of(name: str) -> tuple[str, ...]:
     return m.needs if m is not None else ()
 
 
+def model_needs_torch(kind: str) -> bool:
+    """Whether a ``kind`` model (``Method.needs``) is used only with PyTorch: a built-in method
+    that needs it needs PyTorch (the autoencoder's and BRACE's models; a model kind of plain
+    numpy, whose methods do not, is given and used without it)."""
+    return any(m.torch for m in METHODS.values() if kind in m.needs)
+
+
 def method_names(methods: str) -> list[str]:
     """The names in a comma-separated ``methods`` value, in order."""
     return [m.strip() for m in methods.split(",") if m.strip()]
