@@ -102,13 +102,18 @@ def test_every_figure_of_the_committed_card_is_that_of_a_default_build(default_b
     """DATASET_CARD.md is `mhad_ext card` of the default build (`make card`) on every machine,
     not only on the one that made it: the same text, and each figure within one unit of its last
     printed digit of the card this build gives (other CPUs round float32 sums differently), so a
-    figure typed into the card, or a build whose error changed, fails here."""
+    figure typed into the card, or a build whose error changed, fails here. The committed card
+    was made with PyTorch installed; without it the methods that need a model are skipped for
+    that reason too, which is the one difference allowed."""
     import re
 
+    from mhad_ext.methods import TORCH_INSTALL, torch_import_error
     from mhad_ext.outputs.card import render_card
 
     committed = (REPO / "DATASET_CARD.md").read_text()
     card = render_card(default_build[0].version_dir)
+    if torch_import_error() is not None:
+        card = card.replace(f"needs PyTorch: {TORCH_INSTALL}, then ", "")
     assert re.sub(NUMBER, "#", committed) == re.sub(NUMBER, "#", card)
     pairs = list(zip(re.findall(NUMBER, committed), re.findall(NUMBER, card)))
     off = [(a, b) for a, b in pairs if a != b and abs(
