@@ -194,7 +194,11 @@ def main(argv=None) -> int:
 def xdist_workers() -> int | None:
     """How many pytest-xdist workers ``-n auto`` starts here (tests/conftest.py's rule), or None
     when pytest-xdist is not installed."""
-    out = subprocess.run([sys.executable, "-c", "import os, sys; sys.path.insert(0, 'tests'); "
+    import importlib.util
+
+    if importlib.util.find_spec("xdist") is None:
+        return None
+    out = subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, 'tests'); "
                           "import conftest; print(conftest.pytest_xdist_auto_num_workers(None))"],
                          cwd=REPO, capture_output=True, text=True)
     return int(out.stdout) if out.returncode == 0 and out.stdout.strip().isdigit() else None
