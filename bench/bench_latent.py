@@ -18,8 +18,9 @@ per frame on a GTX 1080 with MATLAB). On a 2-core machine shared with other jobs
 threads are erratic (a thread that is descheduled makes the other spin), 1 thread is steady.
 
 Issue 26.3 rows: ``adam_step_decode_and_gradient``, the CPU time of one Adam step's decode
-and its gradient at evaluate's batch shape (``--batch-takes`` × ``--take-frames``), 1 thread,
-done directly and by the FFT blocks the latent loop uses (``latent.BlockDecoder``), with their
+and its gradient at evaluate's batch shape (``--batch-takes`` takes of ``--take-frames`` frames
+end to end in one stream, as the latent loop lays out an evaluate chunk), 1 thread, done
+directly and by the FFT blocks the latent loop uses (``latent.BlockDecoder``), with their
 largest difference; ``tkf_a_fewer_steps_rms_change_mm``, how far TKF-A's output moves when it
 stops after k of its 50 steps (what "fewer iterations where converged" would cost).
 
@@ -53,16 +54,17 @@ def synthetic_model(seed=0):
 
 def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     """CPU time [ms, best of ``repeats`` × 4, 1 thread] of one latent Adam step's decode and
-    its gradient at evaluate's batch shape (``takes`` × ``frames``; nearly all of a step), done
-    directly (the stride-2 transposed convolution) and by
-    :class:`~mhad_ext.methods.latent.BlockDecoder` with full blocks and with blocks sized to the
-    take (what the latent loop uses); CPU time, not wall, because the machine is shared.
+    its gradient at evaluate's batch shape (``takes`` takes of ``frames`` frames end to end in
+    one time-major stream of hidden units, :attr:`~mhad_ext.methods.latent.BlockDecoder.reach`
+    units apart, as the latent loop lays them out; nearly all of a step), done directly (the
+    stride-2 transposed convolution) and by :class:`~mhad_ext.methods.latent.BlockDecoder`
+    (what the latent loop uses); CPU time, not wall, because the machine is shared.
 
-    Also the floor the decoder's arithmetic sets: the complex product of the sized blocks
-    alone (one per step forward, one of the same size for the gradient), its rate [GFLOP/s, 8
-    real flops per complex multiply-add] against a 1024² real float32 matrix product on the
-    same core in the same run (about what one core multiplies at best), and the ms per frame
-    that the products of the default 50 Adam steps alone would take."""
+    Also the floor the decoder's arithmetic sets: the complex product of the blocks alone (one
+    per step forward, one of the same size for the gradient), its rate [GFLOP/s, 8 real flops
+    per complex multiply-add] against a 1024² real float32 matrix product on the same core in
+    the same run (about what one core multiplies at best), and the ms per frame that the
+    products of the default 50 Adam steps alone would take."""
     import torch
     import torch.nn.functional as F
 
@@ -73,21 +75,22 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     torch.set_num_threads(1)
     with torch.no_grad():
         kernel = net.unpooled_kernel()
-    fast = BlockDecoder(kernel, net.width // 2)
-    sized = BlockDecoder(kernel, net.width // 2, frames // 2)
-    units = torch.rand(takes, net.n_hidden, frames // 2, generator=torch.Generator().manual_seed(0))
-    target = torch.zeros(takes, net.n_channels, 2 * (frames // 2))
+    reach = BlockDecoder(kernel, net.width // 2, 1).reach
+    n_units = takes * (frames // 2 + reach)
+    fast = BlockDecoder(kernel, net.width // 2, n_units)
+    units = torch.rand(n_units, net.n_hidden, generator=torch.Generator().manual_seed(0))
+    target = torch.zeros(2 * n_units, net.n_channels)
 
     def direct(u):
-        return F.conv_transpose1d(u, kernel, stride=2, padding=net.width // 2)
+        return F.conv_transpose1d(u.T[None], kernel, stride=2, padding=net.width // 2)[0].T
 
     def step(decode):
         u = units.clone().requires_grad_(True)
         ((decode(u) - target) ** 2).sum().backward()
 
-    n_blocks = -(-(frames // 2) // sized.block)
-    spec = torch.randn(sized.spectrum.shape[0], takes * n_blocks, net.n_hidden,
-                       dtype=sized.spectrum.dtype, generator=torch.Generator().manual_seed(1))
+    n_blocks = -(-n_units // fast.block)
+    spec = torch.randn(fast.spectrum.shape[0], n_blocks, net.n_hidden,
+                       dtype=fast.spectrum.dtype, generator=torch.Generator().manual_seed(1))
     square = torch.rand(1024, 1024, generator=torch.Generator().manual_seed(2))
 
     def cpu_s(func):
@@ -97,29 +100,26 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
 
     best = {}
     runs = (("direct", lambda: step(direct)), ("fft_blocks", lambda: step(fast)),
-            ("fft_sized_blocks", lambda: step(sized)),
-            ("product", lambda: torch.matmul(spec, sized.spectrum)),
+            ("product", lambda: torch.matmul(spec, fast.spectrum)),
             ("sgemm_1024", lambda: torch.mm(square, square)))
     for name, func in runs * 2:
         for _ in range(repeats * 2):
             best[name] = min(best.get(name, float("inf")), cpu_s(func))
     with torch.no_grad():
-        ref, got, got_sized = direct(units), fast(units), sized(units)
+        ref, got = direct(units), fast(units)
     torch.set_num_threads(threads)
-    product_gflop = 8 * spec.shape[0] * spec.shape[1] * net.n_hidden * sized.spectrum.shape[2] / 1e9
-    return {"takes": takes, "frames_per_take": frames, "direct_cpu_ms": 1000 * best["direct"],
+    product_gflop = 8 * spec.shape[0] * spec.shape[1] * net.n_hidden * fast.spectrum.shape[2] / 1e9
+    return {"takes": takes, "frames_per_take": frames, "stream_units": n_units,
+            "n_fft": fast.n_fft, "blocks": n_blocks,
+            "direct_cpu_ms": 1000 * best["direct"],
             "fft_blocks_cpu_ms": 1000 * best["fft_blocks"],
-            "fft_sized_blocks_cpu_ms": 1000 * best["fft_sized_blocks"],
-            "sized_n_fft": sized.n_fft, "sized_blocks_per_take": n_blocks,
             "direct_over_fft": best["direct"] / best["fft_blocks"],
-            "fft_over_fft_sized": best["fft_blocks"] / best["fft_sized_blocks"],
             "max_abs_difference": float((ref - got).abs().max()),
-            "max_abs_difference_sized": float((ref - got_sized).abs().max()),
             "output_scale": float(ref.abs().max()),
             "product_cpu_ms": 1000 * best["product"],
             "product_gflops": product_gflop / best["product"],
             "sgemm_1024_gflops": 2 * 1024 ** 3 / 1e9 / best["sgemm_1024"],
-            "products_share_of_step": 2 * best["product"] / best["fft_sized_blocks"],
+            "products_share_of_step": 2 * best["product"] / best["fft_blocks"],
             "products_of_50_steps_ms_per_frame":
                 1000 * 50 * 2 * best["product"] / (takes * 2 * (frames // 2))}
 
@@ -141,8 +141,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--model", help="a trained MHAD16 model file (default: train a small one)")
-    ap.add_argument("--batch-takes", type=int, default=20,
-                    help="takes in the Adam-step row (evaluate's batches: about 20 × 204)")
+    ap.add_argument("--batch-takes", type=int, default=40,
+                    help="takes in the Adam-step row (an evaluate chunk: about 40 × 204 "
+                         "frames)")
     ap.add_argument("--take-frames", type=int, default=204)
     args = ap.parse_args(argv)
 
@@ -230,8 +231,7 @@ def main(argv=None) -> int:
           f"{adam_step['frames_per_take']} frames, 1 thread, CPU ms: direct "
           f"{adam_step['direct_cpu_ms']:.1f}, FFT blocks {adam_step['fft_blocks_cpu_ms']:.1f} "
           f"(×{adam_step['direct_over_fft']:.2f}; max |diff| {adam_step['max_abs_difference']:.2g}"
-          f" of {adam_step['output_scale']:.3g}), sized FFT blocks "
-          f"{adam_step['fft_sized_blocks_cpu_ms']:.1f}; its complex products "
+          f" of {adam_step['output_scale']:.3g}); its complex products "
           f"{adam_step['product_gflops']:.0f} GFLOP/s (a 1024² sgemm "
           f"{adam_step['sgemm_1024_gflops']:.0f}), {100 * adam_step['products_share_of_step']:.0f} "
           f"% of the step, {adam_step['products_of_50_steps_ms_per_frame']:.3f} ms/frame at 50 "

@@ -39,8 +39,8 @@ measured bones); the input is encoded at the same scale.
 **Defaults** (``iterations = 50``, ``lr = 0.01``, no bone term): each Adam step costs one decode
 and its gradient. A whole sequence is optimised as one batch (one code for the sequence,
 256 × T/2 units), not frame by frame, and :func:`assisted_many` (what ``mhad_ext evaluate``
-calls) optimises many short takes in one padded Adam loop, each on its own objective, because a
-step's fixed cost dominates a 200-frame take (speed: bench/README.md, bench/bench_latent.py).
+calls) optimises many short takes in one Adam loop, end to end in one stream of hidden units,
+each on its own objective, because a step's fixed cost dominates a 200-frame take (speed: bench/README.md, bench/bench_latent.py).
 Step size and count were chosen on the published front D-Mocap of subject 2 (11,917 frames)
 with a model trained on CMU + subject 2 mocap (experiments/eval_latent_published.py), never on
 subject 1 (the grid: docs/releases.md). The bone term helps most. The current figures,
@@ -51,6 +51,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 import torch
 from scipy.fft import next_fast_len
 
@@ -72,7 +73,6 @@ from .kalman import (
     limit_gaps,
     tkf,
 )
-from .method import length_batches
 
 DEFAULT_ITERATIONS = 50
 """Adam steps on the hidden units in :func:`assisted` (see the module docstring)."""
@@ -164,10 +164,10 @@ def assisted(x, mask, model: MotionModel, target, *, iterations: int = DEFAULT_I
                          hip_heights_mm=[hip_height_mm], project=project)[0]
 
 
-DEFAULT_BATCH_FRAMES = 4096
-"""Padded frames whose hidden units :func:`assisted_many` optimises in one Adam loop. A step's
-fixed cost (a dozen PyTorch calls) then spreads over many short takes instead of one; the
-memory is about 4 kB per frame."""
+DEFAULT_BATCH_FRAMES = 16384
+"""Frames whose hidden units :func:`assisted_many` optimises in one Adam loop, the sequences
+end to end in one stream. A step's fixed cost (a dozen PyTorch calls) then spreads over many
+short takes instead of one; the memory is about 4 kB per frame."""
 
 
 def assisted_many(xs, masks, model: MotionModel, targets, *,
@@ -178,12 +178,13 @@ def assisted_many(xs, masks, model: MotionModel, targets, *,
 
     ``xs``, ``masks``, ``targets``: one entry per sequence, as :func:`assisted` takes them
     (``masks`` entries may be None). ``bone_lengths_mm`` and ``hip_heights_mm``: None, or one
-    entry (None = the default) per sequence. Sequences of similar length (sorted by length) are
-    padded to a common length, at most ``batch_frames`` padded frames together, and optimised
-    in one Adam loop: each sequence's hidden units see only its own objective (its own mean
-    over its valid entries, padding weighted 0 and padded units held at the value that decodes
-    to nothing), and Adam updates each unit from its own gradient, so batching changes the
-    arithmetic's grouping only, not the problem. Returns a list of (T, J, 3) float64 mm.
+    entry (None = the default) per sequence. Consecutive sequences, at most ``batch_frames``
+    frames together (a longer one alone), are laid end to end in one stream of hidden units and
+    optimised in one Adam loop: each sequence's hidden units see only its own objective (its
+    own mean over its valid entries; the units between two sequences are held at the value
+    that decodes to nothing and weighted 0), and Adam updates each unit from its own gradient,
+    so batching changes the arithmetic's grouping only, not the problem. Returns a list of
+    (T, J, 3) float64 mm.
     """
     n = len(xs)
     if not (len(masks) == len(targets) == n):
@@ -201,7 +202,7 @@ def assisted_many(xs, masks, model: MotionModel, targets, *,
         problems = [_latent_problem(xs[i], masks[i], model, targets[i], hips[i], lengths[i],
                                     bone_weight > 0) for i in range(n)]
         out: list = [None] * n
-        for batch in length_batches([p.target.shape[1] for p in problems], batch_frames):
+        for batch in _consecutive([p.target.shape[1] for p in problems], batch_frames):
             ys = _optimise([problems[i] for i in batch], model, int(iterations), lr,
                            bone_weight, project)
             for i, y in zip(batch, ys):
@@ -209,6 +210,21 @@ def assisted_many(xs, masks, model: MotionModel, targets, *,
     finally:
         net.train(was_training)
     return out
+
+
+def _consecutive(lengths, batch_frames: int) -> list[list[int]]:
+    """Indices 0, 1, ... in runs whose lengths add up to at most ``batch_frames`` (a longer
+    one alone)."""
+    groups: list[list[int]] = []
+    total = 0
+    for i, n in enumerate(lengths):
+        if groups and total + n <= batch_frames:
+            groups[-1].append(i)
+            total += n
+        else:
+            groups.append([i])
+            total = n
+    return groups
 
 
 @dataclass
@@ -267,17 +283,21 @@ class BlockDecoder:
     unpooled_kernel`, padding ``padding``) done by FFT in overlapping blocks, for the latent
     optimisation's Adam loop, where the decode and its gradient take nearly all of the time.
 
-    Output frame 2s + p (phase p = 0, 1) is a correlation of the hidden units with the kernel
-    taps of that phase: 13 taps per phase and 256 × 51 channels for the paper's network. In
-    the frequency domain each block costs one 256 × 102 complex product per frequency instead
-    of 13 real ones per frame (overlap-save: zero padding at both ends, so no wrap-around).
-    The blocks are sized for ``n_units`` hidden-unit frames (the batch's longest take): as few
-    as FFTs of at most :data:`DECODE_FFT_FRAMES` allow, each the shortest fast FFT length that
-    holds its share, so a short take is not padded to a full block (the products' cost is
-    proportional to the frequencies); None: full blocks. Any length decodes correctly. The
-    result equals ``conv_transpose1d(units, kernel, stride=2, padding=padding)`` to float32
-    rounding (tests/methods/test_latent.py compares them, 1e-5 of the output's scale); the
-    gradient is the adjoint of the same FFTs and products. Its cost against the direct form:
+    Time-major: hidden units (S, H) in, motion (2S, C) out, output frame 2s + p (phase
+    p = 0, 1) a correlation of the units with the kernel taps of that phase: 13 taps per phase
+    and 256 × 51 channels for the paper's network. In the frequency domain each block costs one
+    256 × 102 complex product per frequency instead of 13 real ones per frame (overlap-save:
+    zero padding at both ends, so no wrap-around). The FFTs run along the time axis of the
+    time-major arrays (scipy's, which read and write that axis in place, where PyTorch's
+    transpose it), so the frequency-major spectra feed the products without a transposed copy
+    of the 256 hidden channels. The gradient against the units is the convolution with the
+    same taps by the same blocks (:meth:`adjoint`). The blocks are sized for ``n_units``
+    hidden-unit frames: as few as FFTs of at most :data:`DECODE_FFT_FRAMES` allow, each the
+    shortest fast FFT length that holds its share, so a short take is not padded to a full
+    block (the products' cost is proportional to the frequencies); None: full blocks. Any
+    length decodes correctly. The result equals ``conv_transpose1d(units.T[None], kernel,
+    stride=2, padding=padding)`` to float32 rounding (tests/methods/test_latent.py compares
+    values and gradient, 1e-5 of their scale). Its cost against the direct form:
     ``adam_step_decode_and_gradient`` in bench/results/latent.json."""
 
     def __init__(self, kernel: torch.Tensor, padding: int, n_units: int | None = None):
@@ -295,115 +315,142 @@ class BlockDecoder:
         phased = torch.zeros(2, n_channels, n_hidden, self.taps, dtype=kernel.dtype)
         for (p, m), o in offsets.items():
             phased[p, :, :, o - self.first] = kernel[:, :, m].T
-        # correlation = product with the conjugate spectrum; (F, hidden, 2 · channels)
+        # correlation = product with the conjugate spectrum; (F, hidden, 2 · channels), the
+        # output channels phase-major (p · C + c)
         self.spectrum = torch.fft.rfft(phased.reshape(2 * n_channels, n_hidden, self.taps),
                                        n=self.n_fft).conj().permute(2, 1, 0).contiguous()
-        # its conjugate transpose, which the gradient multiplies by (made once: _Product)
+        # its conjugate transpose (F, 2 · channels, hidden), the adjoint's convolution
         self.spectrum_h = self.spectrum.mH.resolve_conj().contiguous()
         self.n_channels = n_channels
 
+    @property
+    def reach(self) -> int:
+        """Hidden-unit frames between two takes laid end to end in one stream of units such
+        that no output frame of either reads a unit of the other."""
+        return max(self.first + self.taps - 1, -self.first, 0)
+
     def __call__(self, units: torch.Tensor) -> torch.Tensor:
-        """(B, C, 2S) of hidden units (B, H, S)."""
-        b, h, s = units.shape
-        n_blocks = -(-s // self.block)
-        padded = torch.nn.functional.pad(units, (-self.first, n_blocks * self.block - s
-                                                 + self.taps - 1 + self.first))
-        # (B, H, n_blocks, N); one block (a take of up to 2 · block frames) is the padded units
-        # as they are, whose gradient is free, where unfold's allocates and adds
-        blocks = (padded.unsqueeze(2) if n_blocks == 1 else
-                  padded.unfold(2, self.n_fft, self.block))
-        spec = torch.fft.rfft(blocks, n=self.n_fft)                    # (B, H, n_blocks, F)
-        spec = spec.permute(3, 0, 2, 1).reshape(spec.shape[3], b * n_blocks, h)
-        out = _Product.apply(spec, self.spectrum, self.spectrum_h)     # (F, B·blocks, 2C)
-        out = out.reshape(-1, b, n_blocks, 2 * self.n_channels).permute(1, 3, 2, 0)
-        y = torch.fft.irfft(out, n=self.n_fft)[..., :self.block]
-        y = y.reshape(b, 2, self.n_channels, n_blocks * self.block)[..., :s]
-        return y.permute(0, 2, 3, 1).reshape(b, self.n_channels, 2 * s)
+        """(2S, C) of hidden units (S, H), with its gradient against the units."""
+        return _Decode.apply(units, self)
+
+    def decode(self, units: torch.Tensor) -> torch.Tensor:
+        """:meth:`__call__` without its gradient."""
+        s = units.shape[0]
+        y = self._blocks(units, self.spectrum, -self.first, slice(0, self.block), s)
+        return y.reshape(2 * s, self.n_channels)       # (S, 2, C): frame 2s + p, channel c
+
+    def adjoint(self, grad: torch.Tensor) -> torch.Tensor:
+        """(S, H) gradient against the hidden units of the (2S, C) gradient against the
+        output: the convolution with the taps that the decode correlates with, by the same
+        blocks (overlap-save keeping each block's last ``block`` frames)."""
+        s = grad.shape[0] // 2
+        return self._blocks(grad.reshape(s, 2 * self.n_channels), self.spectrum_h,
+                            self.taps - 1 + self.first, slice(self.taps - 1, None), s)
+
+    def _blocks(self, x, spectrum, head: int, keep: slice, n_out: int) -> torch.Tensor:
+        """(n_out, C_out): x (L, C_in) padded with ``head`` zero frames in front, cut into
+        blocks of ``n_fft`` frames every ``block``, each multiplied in the frequency domain by
+        ``spectrum`` (F, C_in, C_out); ``keep`` of each block's inverse FFT is its output."""
+        n, c = x.shape
+        n_blocks = -(-n_out // self.block)
+        padded = torch.nn.functional.pad(x, (0, 0, head, n_blocks * self.block + self.taps
+                                             - 1 - head - n)).contiguous()
+        blocks = torch.as_strided(padded, (self.n_fft, n_blocks, c), (c, self.block * c, 1))
+        spec = torch.from_numpy(scipy.fft.rfft(blocks.numpy(), axis=0))  # (F, blocks, C_in)
+        out = torch.matmul(spec, spectrum).numpy()                      # (F, blocks, C_out)
+        y = scipy.fft.irfft(out, n=self.n_fft, axis=0)[keep]            # (block, blocks, C_out)
+        y = torch.from_numpy(y).transpose(0, 1).reshape(n_blocks * self.block, -1)
+        return y[:n_out]
 
 
-class _Product(torch.autograd.Function):
-    """``spec @ kernel``, with its gradient against ``spec``, ``grad @ kernel_h``, from the
-    conjugate transpose ``kernel_h`` made once: PyTorch's own gradient of the product is the
-    same arithmetic, but materialises the kernel's conjugate transpose at every Adam step. No
-    gradient reaches the kernel."""
+class _Decode(torch.autograd.Function):
+    """:class:`BlockDecoder`'s decode, with the gradient against the units from its
+    :meth:`~BlockDecoder.adjoint`: one FFT product per block, where PyTorch's gradient of the
+    forward's FFTs and blocks (a full complex FFT, and the blocks' overlap added into a new
+    zero array) cost twice the product itself. No gradient reaches the kernel."""
 
     @staticmethod
-    def forward(ctx, spec, kernel, kernel_h):
-        ctx.save_for_backward(kernel_h)
-        return torch.matmul(spec, kernel)
+    def forward(ctx, units, decoder):
+        ctx.decoder = decoder
+        return decoder.decode(units)
 
     @staticmethod
     def backward(ctx, grad):
-        kernel_h, = ctx.saved_tensors
-        return torch.matmul(grad, kernel_h), None, None
+        return ctx.decoder.adjoint(grad.contiguous()), None
 
 
 def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: float,
               bone_weight: float, project: bool) -> list[torch.Tensor]:
-    """The decoded (1, C, T') outputs of the problems, optimised together (:func:`assisted_many`)."""
+    """The decoded (1, C, T') outputs of the problems, optimised together (:func:`assisted_many`).
+
+    The problems lie end to end in one time-major stream of hidden units, each followed by
+    :attr:`BlockDecoder.reach` units held at the value that decodes to nothing, so the decode
+    of the stream is the decode of each problem, and the FFT blocks are full whatever the takes'
+    lengths (a batch padded to its longest take spent a fifth of its products on padding)."""
     net = model.network
-    n, width = len(problems), max(p.target.shape[1] for p in problems)
     dtype = problems[0].target.dtype
-    h = torch.zeros(n, net.n_hidden, width // 2, dtype=dtype)
-    live = torch.zeros(n, 1, width // 2, dtype=dtype)   # 1 on a sequence's own hidden units
-    target = torch.zeros(n, net.n_channels, width, dtype=dtype)
-    weight = torch.zeros(n, net.n_channels, width, dtype=dtype)
-    for b, p in enumerate(problems):
-        h[b, :, :p.code.shape[1]] = p.code
-        live[b, :, :p.code.shape[1]] = 1.0
-        target[b, :, :p.target.shape[1]] = p.target
-        weight[b, :, :p.target.shape[1]] = p.weight
-    to_mean = torch.tensor([p.to_mean_mm2 for p in problems], dtype=dtype)
+    starts = [0]
     with torch.no_grad():
         kernel = net.unpooled_kernel()
-        fast = BlockDecoder(kernel, net.width // 2, width // 2)
-        bias = net.encoder.bias.detach()[None, :, None]
-
-    def decode(units, steps=True):
-        # padded units decode to nothing, as the missing columns of a shorter sequence do;
-        # the Adam steps decode by FFT (BlockDecoder), the result as the network does
-        if steps:
-            return fast((units - bias) * live)
-        return torch.nn.functional.conv_transpose1d((units - bias) * live, kernel, stride=2,
-                                                    padding=net.width // 2)
+        gap = BlockDecoder(kernel, net.width // 2, 1).reach
+        for p in problems:
+            starts.append(starts[-1] + p.code.shape[1] + gap)
+        units = starts.pop()
+        fast = BlockDecoder(kernel, net.width // 2, units)
+        bias = net.encoder.bias.detach()[None, :]
+    h = torch.zeros(units, net.n_hidden, dtype=dtype)
+    live = torch.zeros(units, 1, dtype=dtype)           # 1 on the problems' own hidden units
+    target = torch.zeros(2 * units, net.n_channels, dtype=dtype)
+    weight = torch.zeros(2 * units, net.n_channels, dtype=dtype)   # × each one's 1 / count
+    for p, s in zip(problems, starts):
+        n = p.code.shape[1]
+        h[s:s + n] = p.code.T
+        live[s:s + n] = 1.0
+        target[2 * s:2 * (s + n)] = p.target.T
+        weight[2 * s:2 * (s + n)] = p.weight.T * p.to_mean_mm2
 
     bone_term = bone_weight > 0
     if bone_term:
         # bone vectors straight from the channels (joint-major, phantom first): a dense
-        # (3·bones × C) difference matrix, whose gradient is one matmul (indexing's is slow)
+        # (C × 3·bones) difference matrix, whose gradient is one matmul (indexing's is slow)
         bones_of = model.skeleton.bones()
-        diff = torch.zeros(3 * len(bones_of), net.n_channels, dtype=dtype)
+        diff = torch.zeros(net.n_channels, 3 * len(bones_of), dtype=dtype)
         for b, (c, pa) in enumerate(bones_of):
             for axis in range(3):
-                diff[3 * b + axis, 3 * (c + 1) + axis] = 1.0
-                diff[3 * b + axis, 3 * (pa + 1) + axis] = -1.0
-        diff_mean = diff @ torch.from_numpy(model.mean).to(dtype)[:, None]      # (3B, 1) mm
-        lengths = torch.stack([p.bone_lengths_mm for p in problems]).to(dtype)[:, :, None]
-        scale = torch.tensor([p.frame.scale for p in problems], dtype=dtype)[:, None, None]
-        frames = torch.tensor([p.frame.n_frames for p in problems])
-        in_take = (torch.arange(width)[None, :] < frames[:, None]).to(dtype)[:, None, :]
-        per_mean = 1.0 / (frames.to(dtype) * len(bones_of))      # the mean over (T, bones)
+                diff[3 * (c + 1) + axis, 3 * b + axis] = 1.0
+                diff[3 * (pa + 1) + axis, 3 * b + axis] = -1.0
+        diff_mean = torch.from_numpy(model.mean).to(dtype)[None, :] @ diff      # (1, 3B) mm
+        # per output frame: its problem's bone lengths, frame scale and weight in the mean
+        # over (T, bones); 0 outside the problems' own frames
+        lengths = torch.zeros(2 * units, len(bones_of), dtype=dtype)
+        scale = torch.ones(2 * units, 1, dtype=dtype)
+        per_mean = torch.zeros(2 * units, 1, dtype=dtype)
+        for p, s in zip(problems, starts):
+            t = p.frame.n_frames
+            lengths[2 * s:2 * s + t] = p.bone_lengths_mm.to(dtype)[None, :]
+            scale[2 * s:2 * s + t] = p.frame.scale
+            per_mean[2 * s:2 * s + t] = 1.0 / (t * len(bones_of))
     h.requires_grad_(True)
     opt = torch.optim.Adam([h], lr=lr)
     for _ in range(iterations):
         opt.zero_grad()
-        y = decode(h)
-        loss = ((((y - target) ** 2) * weight).sum(dim=(1, 2)) * to_mean).sum()
+        y = fast((h - bias) * live)                                    # (2S, C)
+        loss = (((y - target) ** 2) * weight).sum()
         if bone_term:
-            vec = (model.std_mm * (diff @ y) + diff_mean) / scale              # (n, 3B, T') mm
-            sq = vec * vec                 # rows 3b + axis; norm() over that axis is 5x slower
+            vec = (model.std_mm * (y @ diff) + diff_mean) / scale              # (2S, 3B) mm
+            sq = vec * vec                 # columns 3b + axis; norm() over them is 5x slower
             # (a floor of 1e-6 mm keeps the gradient of a zero-length bone finite)
             length = (sq[:, 0::3] + sq[:, 1::3] + sq[:, 2::3]).clamp_min(1e-12).sqrt()
-            bones = (((length - lengths) ** 2) * in_take).sum(dim=(1, 2)) * per_mean
-            loss = loss + bone_weight * bones.sum()
+            loss = loss + bone_weight * (((length - lengths) ** 2) * per_mean).sum()
         loss.backward()
         opt.step()
         if project:
             with torch.no_grad():
                 h.clamp_(min=0.0)
-    with torch.no_grad():
-        y = decode(h.detach(), steps=False)
-    return [y[b:b + 1, :, :p.target.shape[1]] for b, p in enumerate(problems)]
+    with torch.no_grad():   # the result as the network decodes
+        y = torch.nn.functional.conv_transpose1d(((h - bias) * live).T[None], kernel,
+                                                 stride=2, padding=net.width // 2)
+    return [y[:, :, 2 * s:2 * s + p.target.shape[1]] for p, s in zip(problems, starts)]
 
 
 def refined(x, mask, model: MotionModel, *, tkf_params: dict,

@@ -283,12 +283,12 @@ def test_assisted_many_checks_its_lists(model, takes):
 
 @pytest.mark.parametrize("width", [25, 15])
 def test_block_decoder_is_the_transposed_convolution(width):
-    """The FFT decoder of the latent loop against PyTorch's own stride-2 transposed
-    convolution, values and gradient, for the paper's filter width and an odd padding, at
-    lengths shorter than, equal to and longer than one block, with full blocks and with blocks
-    sized to the take (and to a shorter one, so a longer take needs more of them). Tolerance:
-    1e-5 of the output's scale in float32, 1e-10 in float64 (FFT rounding, not an
-    approximation)."""
+    """The FFT decoder of the latent loop (time-major: units (S, H) → motion (2S, C)) against
+    PyTorch's own stride-2 transposed convolution of the channel-major units, values and
+    gradient, for the paper's filter width and an odd padding, at lengths shorter than, equal
+    to and longer than one block, with full blocks and with blocks sized to the take (and to a
+    shorter one, so a longer take needs more of them). Tolerance: 1e-5 of the output's scale in
+    float32, 1e-10 in float64 (FFT rounding, not an approximation)."""
     from mhad_ext.methods.autoencoder import ConvAutoencoder
     from mhad_ext.methods.latent import DECODE_FFT_FRAMES, BlockDecoder
 
@@ -299,18 +299,44 @@ def test_block_decoder_is_the_transposed_convolution(width):
     for dtype, rel in ((torch.float32, 1e-5), (torch.float64, 1e-10)):
         k = kernel.to(dtype)
         for s in (1, 6, block, block + 1, DECODE_FFT_FRAMES, 3 * block + 5):
-            units = torch.rand(3, 32, s, dtype=dtype, requires_grad=True)
-            ref = torch.nn.functional.conv_transpose1d(units, k, stride=2, padding=width // 2)
+            units = torch.rand(s, 32, dtype=dtype, requires_grad=True)
+            ref = torch.nn.functional.conv_transpose1d(units.T[None], k, stride=2,
+                                                       padding=width // 2)[0].T
             weights = torch.randn_like(ref)
             g_ref, = torch.autograd.grad((ref * weights).sum(), units)
             for decode in (BlockDecoder(k, width // 2), BlockDecoder(k, width // 2, s),
                            BlockDecoder(k, width // 2, 7)):
                 got = decode(units)
-                assert got.shape == ref.shape == (3, 51, 2 * s)
+                assert got.shape == ref.shape == (2 * s, 51)
                 scale = ref.abs().max().item()
                 assert (got - ref).abs().max().item() <= rel * scale, (dtype, s, decode.n_fft)
                 g_got, = torch.autograd.grad((got * weights).sum(), units)
                 assert (g_got - g_ref).abs().max().item() <= rel * g_ref.abs().max().item()
+
+
+def test_block_decoder_reach_keeps_takes_in_one_stream_apart():
+    """Two takes laid end to end with ``reach`` units between them decode, each in its own
+    frames, as each alone (the stream that assisted_many optimises); one unit fewer and the
+    output of at least one of them reads the other's units."""
+    from mhad_ext.methods.autoencoder import ConvAutoencoder
+    from mhad_ext.methods.latent import BlockDecoder
+
+    torch.manual_seed(1)
+    for width in (25, 15, 9):
+        kernel = ConvAutoencoder(51, 16, width).unpooled_kernel().detach().double()
+        dec = BlockDecoder(kernel, width // 2)
+
+        def alone(u, kernel=kernel, width=width):
+            return torch.nn.functional.conv_transpose1d(u.T[None], kernel, stride=2,
+                                                        padding=width // 2)[0].T
+
+        a, b = torch.rand(40, 16, dtype=torch.float64), torch.rand(33, 16, dtype=torch.float64)
+        for gap, apart in ((dec.reach, True), (dec.reach - 1, False)):
+            stream = torch.cat([a, torch.zeros(gap, 16, dtype=a.dtype), b])
+            y = dec.decode(stream)
+            same = (torch.allclose(y[:80], alone(a), atol=1e-10)
+                    and torch.allclose(y[2 * (40 + gap):], alone(b), atol=1e-10))
+            assert same == apart, (width, gap)
 
 
 def test_block_decoder_sizes_its_blocks_to_the_take():
