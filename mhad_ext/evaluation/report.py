@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -25,11 +24,11 @@ from .paper import (
     table1_lines,
     table6_lines,
 )
-from .score import PAPER_PROTOCOL, Scored, condition_of, scored_stage
+from .score import PAPER_PROTOCOL, Scored, condition_of, scored_stage, usable_cores
 
 
 def _cpu_note() -> str:
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = usable_cores()
     torch = sys.modules.get("torch")
     threads = f", {torch.get_num_threads()} PyTorch thread(s)" if torch is not None else ""
     return f"{cores} CPU core(s){threads}"

@@ -7,6 +7,8 @@ shards are scored (the report and the dataset card both use it).
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +31,11 @@ class Scored:
     ref_mask: np.ndarray
     outputs: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity, where the system tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def filter_params_for(attrs: dict, params: dict | None = None) -> dict:
@@ -93,9 +100,14 @@ def root_relative(positions_mm: np.ndarray, root: int) -> np.ndarray:
     return x - x[:, root:root + 1]
 
 
-def score(items: list[Scored], skeleton: Skeleton) -> dict:
+def score(items: list[Scored], skeleton: Skeleton, threads: int | None = None) -> dict:
     """Pooled metrics per method over all ``items`` (see the module docstring); a method must
     have run on every item (:func:`drop_partial`).
+
+    The methods are scored in ``threads`` threads (default: one per core), each method by
+    itself with the same arithmetic, so the figures do not depend on the count; numpy's array
+    operations run outside Python's lock, so a full evaluation's 17 methods score in about
+    half the time on 2 cores (the scoring is the part of ``evaluate`` after the workers).
 
     Derived joints (:data:`~mhad_ext.core.skeletons.DERIVED_JOINTS`, the phantom of the CMU
     layouts) are never scored: their reference mask is False, so they are missing from every
@@ -130,8 +142,7 @@ def score(items: list[Scored], skeleton: Skeleton) -> dict:
         x_mask = concat_sequences([np.asarray(i.mask, bool) for i in items])
         inputs = metrics.quadrant_analysis(x, ref, fps, skeleton, mask_est=x_mask,
                                            mask_ref=ref_mask)
-    out = {}
-    for name in names:
+    def one(name):
         est = concat_sequences([i.outputs[name] for i in items])
         valid = metrics.valid_pairs(est, ref, mask_ref=ref_mask)
         est_rel = root_relative(est, root)
@@ -157,8 +168,13 @@ def score(items: list[Scored], skeleton: Skeleton) -> dict:
                           "input_speed_diff_pct": inputs[q]["speed_diff_pct"]})
         secs = sum(i.seconds.get(name, 0.0) for i in items)
         r["ms_per_frame"] = 1000.0 * secs / max(frames, 1)
-        out[name] = r
-    return out
+        return r
+
+    threads = min(len(names), threads or usable_cores())
+    if threads <= 1:
+        return {name: one(name) for name in names}
+    with ThreadPoolExecutor(threads) as pool:
+        return dict(zip(names, pool.map(one, names)))
 
 
 PAPER_PROTOCOL = " (paper protocol)"

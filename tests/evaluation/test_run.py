@@ -63,6 +63,26 @@ def test_metrics_only_use_samples_valid_in_both():
     assert "| ae | skipped: why |" in md
 
 
+def test_methods_scored_in_threads_score_as_one_by_one():
+    """score() scores its methods in threads: each method's figures are those of one
+    thread, whatever the count, and each is its own (a constant offset of k mm per method
+    gives an MPJPE of k·√3 mm, the formula written here)."""
+    rng = np.random.default_rng(4)
+    ref = rng.normal(0, 300, (60, 16, 3))
+    ok = np.ones((60, 16), bool)
+    outputs = {f"m{k}": ref + k for k in range(1, 6)}
+    items = [Scored(f"S01_A01_R0{i}", 30.0, ref + 1, ok, ref, ok,
+                    {n: o + rng.normal(0, 1e-9, o.shape) * (i == 2) for n, o in outputs.items()},
+                    {}) for i in (1, 2)]
+    one = score(items, MHAD16, threads=1)
+    for threads in (2, 5, None):
+        assert json.dumps(score(items, MHAD16, threads=threads), sort_keys=True) == \
+            json.dumps(one, sort_keys=True)
+    assert list(one) == list(outputs)
+    for k in range(1, 6):
+        assert one[f"m{k}"]["mpjpe_mm"] == pytest.approx(k * np.sqrt(3.0), rel=1e-9)
+
+
 def test_evaluate_needs_a_reference(tmp_path):
     ds = noisy_dataset(tmp_path / "v", n=1, reference=False)
     with pytest.raises(ShardError, match="no reference field"):
