@@ -31,6 +31,29 @@ def tkf_rts(x, mask, ctx: MethodContext):
     return kalman.tkf(x, mask=mask, rts=True, **filter_kw(ctx, True))
 
 
+def _filter_many(xs, masks, ctxs, tobit: bool, rts: bool, **limits) -> list:
+    """kf / kf-rts / tkf / tkf-rts (``limits`` as :func:`tkf` takes them) of many sequences,
+    batched by :func:`~.kalman.filter_many`: its per-frame loop serves many takes at once."""
+    return kalman.filter_many(xs, masks, [{**filter_kw(ctx, tobit, **limits), "rts": rts}
+                                          for ctx in ctxs], tobit=tobit)
+
+
+def kf_many(xs, masks, ctxs):
+    return _filter_many(xs, masks, ctxs, False, False)
+
+
+def kf_rts_many(xs, masks, ctxs):
+    return _filter_many(xs, masks, ctxs, False, True)
+
+
+def tkf_many(xs, masks, ctxs, **limits):
+    return _filter_many(xs, masks, ctxs, True, False, **limits)
+
+
+def tkf_rts_many(xs, masks, ctxs):
+    return _filter_many(xs, masks, ctxs, True, True)
+
+
 def _articulated(fn, x, mask, ctx: MethodContext):
     return _articulated_many(fn, [x], [mask], [ctx])[0]
 

@@ -4,7 +4,7 @@ model ``ctx.models["ae"]`` (``mhad_ext train-ae``) and the same filter parameter
 ``tkf`` methods. Importing this module needs PyTorch."""
 from __future__ import annotations
 
-from . import latent
+from . import kalman, latent
 from .method import MethodContext, filter_kw
 
 
@@ -70,6 +70,22 @@ def tkf_a(x, mask, ctx: MethodContext, **options):
 def tkf_r(x, mask, ctx: MethodContext, **options):
     return _run(latent.tkf_r, x, mask, ctx, True, hip_height_mm=hip_height_mm(x, mask, ctx),
                 reconstruction=reconstruction(x, mask, ctx)[0], **options)
+
+
+def tkf_r_many(xs, masks, ctxs: list[MethodContext], keep_observed: bool = False) -> list:
+    """tkf_r of many sequences: each reconstruction as :func:`tkf_r` makes it, the TKFs batched
+    (:func:`~.latent.refined_many`), then each output missing over the input's long gaps."""
+    parts, ys, filters = [], [], []
+    for x, mask, ctx in zip(xs, masks, ctxs):
+        parts.append(latent.model_joints(x, mask, ctx.models["ae"], ctx.skeleton.joint_names))
+        ys.append(reconstruction(x, mask, ctx)[0])
+        filters.append({**filter_kw(ctx, True), "rts": False})
+    outs = latent.refined_many([p[1] for p in parts], [p[2] for p in parts], ys,
+                               [{k: v for k, v in f.items() if k != "max_gap_s"}
+                                for f in filters], keep_observed=keep_observed)
+    return [restore(kalman.limit_gaps(y, latent.valid_samples(x_in, mask_in), f["fps"],
+                                      f["max_gap_s"]))
+            for (_, x_in, mask_in, restore), y, f in zip(parts, outs, filters)]
 
 
 def _assisted_many(xs, masks, ctxs: list[MethodContext], tobit: bool, **options) -> list:

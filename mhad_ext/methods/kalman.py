@@ -455,6 +455,39 @@ def filter_sequences(sequences: Sequence, *, method: Callable = tkf, masks: Sequ
     return out
 
 
+def filter_many(xs, masks, filters: list[dict], *, tobit: bool) -> list[np.ndarray]:
+    """Per sequence x (T, J, 3) mm the constant-velocity KF (``tobit`` False) or the Tobit KF
+    (True; adaptive limits unless ``filters`` say otherwise), each with its own ``filters``
+    keywords (``fps`` required) and mask (``masks`` entries may be None: NaN = missing).
+    Sequences with equal keywords are filtered together by :func:`filter_sequences` (padded at
+    the end, the sequences as extra channels): the filters loop over frames in Python, so one
+    step on many channels costs about what it costs on one sequence's (issue 26: 4 s of a full
+    evaluation's TKF-A for 549 takes one by one). Each channel's arithmetic is the same as in
+    one call per sequence, so the values are too, to rounding (tests/methods/test_latent.py:
+    within 1e-9 mm). What KF-A's and TKF-A's targets and the kf / tkf methods of an evaluation
+    use. Returns a list of (T, J, 3) float64 mm, NaN where the filter gives none (its
+    ``max_gap_s`` rule)."""
+    groups: list[tuple[dict, list[int]]] = []
+    for i, f in enumerate(filters):
+        kw = {"max_gap_s": DEFAULT_MAX_GAP_S, **({"adaptive": True} if tobit else {}), **f}
+        for group_kw, members in groups:
+            if group_kw == kw:
+                members.append(i)
+                break
+        else:
+            groups.append((kw, [i]))
+    out: list = [None] * len(xs)
+    for kw, members in groups:
+        valid = [np.isfinite(xs[i]).all(axis=-1) if masks[i] is None
+                 else np.isfinite(xs[i]).all(axis=-1) & np.asarray(masks[i], bool)
+                 for i in members]
+        ys = filter_sequences([xs[i] for i in members], method=tkf if tobit else kf,
+                              masks=valid, **kw)
+        for i, y in zip(members, ys):
+            out[i] = y
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Internals. Every constant is a (C,) array, because on arrays of a few dozen channels numpy's
 # array–array operations take half the time of array–scalar ones, and the loop over time is

@@ -68,7 +68,7 @@ from .kalman import (
     DEFAULT_Q_MM2_S3,
     DEFAULT_R_MM2,
     AdaptiveLimits,
-    filter_sequences,
+    filter_many,
     kf,
     limit_gaps,
     tkf,
@@ -467,11 +467,28 @@ def refined(x, mask, model: MotionModel, *, tkf_params: dict,
     if "fps" not in tkf_params:
         raise ValueError("refined: tkf_params needs 'fps' (the frame rate in Hz).")
     y = ae_only(x, mask, model, hip_height_mm=hip_height_mm, hip_filter=tkf_params) \
-        if reconstruction is None else np.asarray(reconstruction, dtype=np.float64)
+        if reconstruction is None else reconstruction
+    return tkf(_refined_input(x, mask, y, keep_observed), **tkf_params)
+
+
+def refined_many(xs, masks, reconstructions, tkf_params: list[dict], *,
+                 keep_observed: bool = False) -> list:
+    """:func:`refined` of many sequences whose reconstructions are made (``ae_only`` of each x,
+    (T, J, 3) mm), the TKFs of those with equal ``tkf_params`` in one call
+    (:func:`~.kalman.filter_many`, the same values to rounding). Returns a list of (T, J, 3)
+    float64 mm."""
+    ys = [_refined_input(x, mask, y, keep_observed)
+          for x, mask, y in zip(xs, masks, reconstructions)]
+    return filter_many(ys, [None] * len(ys), tkf_params, tobit=True)
+
+
+def _refined_input(x, mask, reconstruction, keep_observed: bool) -> np.ndarray:
+    """What TKF-R filters: the reconstruction, or with ``keep_observed`` the measured samples
+    of x and the reconstruction only in its gaps."""
+    y = np.asarray(reconstruction, dtype=np.float64)
     if keep_observed:
-        valid = valid_samples(x, mask)
-        y = np.where(valid[..., None], x, y)
-    return tkf(y, **tkf_params)
+        y = np.where(valid_samples(x, mask)[..., None], x, y)
+    return y
 
 
 def kf_a(x, mask, model: MotionModel, *, fps: float, q: float = DEFAULT_Q_MM2_S3,
@@ -504,39 +521,11 @@ def filter_assisted_many(xs, masks, model: MotionModel, filters: list[dict], *, 
     optimisation batched (:func:`assisted_many`; its keywords in ``assist``). ``filters``: per
     sequence the filter's keywords (``fps`` required; ``q``, ``r``, ``rts``, ``max_gap_s``,
     and ``adaptive`` for the TKF). Returns a list of (T, J, 3) float64 mm."""
-    outs = assisted_many(xs, masks, model, filter_targets(xs, masks, filters, tobit=tobit),
+    outs = assisted_many(xs, masks, model, filter_many(xs, masks, filters, tobit=tobit),
                          **assist)
     return [limit_gaps(out, valid_samples(x, mask), f["fps"],
                        f.get("max_gap_s", DEFAULT_MAX_GAP_S))
             for out, x, mask, f in zip(outs, xs, masks, filters)]
-
-
-def filter_targets(xs, masks, filters: list[dict], *, tobit: bool) -> list:
-    """The targets of :func:`filter_assisted_many`: per sequence the constant-velocity KF
-    (``tobit`` False) or the Tobit KF (True; adaptive limits unless ``filters`` say otherwise)
-    of x (T, J, 3) mm with its own ``filters`` keywords. Sequences with equal keywords are
-    filtered together by :func:`~.kalman.filter_sequences` (padded at the end, the sequences as
-    extra channels): the filters loop over frames in Python, so one step on many channels costs
-    about what it costs on one sequence's (issue 26: 4 s of a full evaluation's TKF-A for 549
-    takes one by one). Each channel's arithmetic is the same as in one call per sequence, so
-    the values are too (tests/methods/test_latent.py checks them bit for bit). Returns a list of
-    (T, J, 3) float64 mm, NaN where the filter gives none (its ``max_gap_s`` rule)."""
-    groups: list[tuple[dict, list[int]]] = []
-    for i, f in enumerate(filters):
-        kw = {"max_gap_s": DEFAULT_MAX_GAP_S, **({"adaptive": True} if tobit else {}), **f}
-        for group_kw, members in groups:
-            if group_kw == kw:
-                members.append(i)
-                break
-        else:
-            groups.append((kw, [i]))
-    out: list = [None] * len(xs)
-    for kw, members in groups:
-        ys = filter_sequences([xs[i] for i in members], method=tkf if tobit else kf,
-                              masks=[valid_samples(xs[i], masks[i]) for i in members], **kw)
-        for i, y in zip(members, ys):
-            out[i] = y
-    return out
 
 
 def _one(assist: dict) -> dict:

@@ -52,12 +52,15 @@ of S02 with a model trained on CMU + S02 (docs/results.md)."""
 
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("raw", f"{_M}:raw", "the input, unchanged", in_paper=True),
-    Method("kf", f"{_M}:kf", "constant-velocity Kalman filter", True, params=_KF),
-    Method("kf-rts", f"{_M}:kf_rts", "KF + RTS smoother", False, params=_KF),
+    Method("kf", f"{_M}:kf", "constant-velocity Kalman filter", True, params=_KF,
+           many=f"{_M}:kf_many"),
+    Method("kf-rts", f"{_M}:kf_rts", "KF + RTS smoother", False, params=_KF,
+           many=f"{_M}:kf_rts_many"),
     Method("tkf", f"{_M}:tkf", "Tobit KF (Allik et al.) with the adaptive limits of Loumponias "
            "et al. (the paper's refs. [36], [37]), "
            "c and the causal window as tuned (tkf_c, tkf_window_frames): with the default "
-           "c = 0.05 the half-width is mostly its 3σ floor, a fixed gate", True, params=_TKF),
+           "c = 0.05 the half-width is mostly its 3σ floor, a fixed gate", True, params=_TKF,
+           many=f"{_M}:tkf_many"),
     Method("tkf-paper", f"{_M}:tkf", "the paper's velocity-adaptive TKF as written: limits at "
            "the previous estimate ± the largest |Δy| in a window centred at the previous step, "
            "no multiplier (c = 1), and none of our guards (no 3σ floor under the half-width, "
@@ -65,11 +68,12 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            "tkf tests the tuned one", True,
            params=("q", "r", "tkf_window_frames", "max_gap_s"),
            options={"c": 1.0, "centred": True, "min_half_width_mm": 0.0,
-                    "contain_prediction": False}),
+                    "contain_prediction": False}, many=f"{_M}:tkf_many"),
     Method("tkf-centred", f"{_M}:tkf", "tkf with its window centred at the previous step (the "
            "paper's wording) instead of causal; c as tuned (not in the paper's tables)", False,
-           params=_TKF, options={"centred": True}, default=False),
-    Method("tkf-rts", f"{_M}:tkf_rts", "Tobit KF + RTS smoother", False, params=_TKF),
+           params=_TKF, options={"centred": True}, default=False, many=f"{_M}:tkf_many"),
+    Method("tkf-rts", f"{_M}:tkf_rts", "Tobit KF + RTS smoother", False, params=_TKF,
+           many=f"{_M}:tkf_rts_many"),
     Method("ekf", f"{_M}:ekf", "EKF on bone angles, our own design for the paper's Table 1 row "
            "(its ref. [61] gives no model): a chain of per-bone filters, each taking its "
            "parent's estimate as exact, a child never correcting its parent; on the published "
@@ -95,10 +99,11 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            True, needs=("ae",), params=_TKF, options={"bone_weight": BONE_WEIGHT}, torch=True,
            many=f"{_AE}:tkf_a_many"),
     Method("tkf-r", f"{_AE}:tkf_r", "autoencoder, then TKF (for drop-out)", True,
-           needs=("ae",), params=_TKF, torch=True),
+           needs=("ae",), params=_TKF, torch=True, many=f"{_AE}:tkf_r_many"),
     Method("tkf-r-keep", f"{_AE}:tkf_r", "TKF-R with the measured samples kept and the "
            "autoencoder's reconstruction only in the gaps (not in the paper)", False,
-           needs=("ae",), params=_TKF, options={"keep_observed": True}, torch=True),
+           needs=("ae",), params=_TKF, options={"keep_observed": True}, torch=True,
+           many=f"{_AE}:tkf_r_many"),
     Method("brace-nomodel", f"{_OURS}:brace_nomodel", "ours: bone-length gating + ray "
            "re-estimation + masked RTS", False, params=("max_gap_s",)),
     Method("brace", f"{_OURS}:brace", "ours: BRACE with its denoiser trained on other subjects",

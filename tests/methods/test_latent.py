@@ -377,13 +377,13 @@ def test_filter_targets_equal_one_filter_call_per_take(takes, tobit):
     target is the filter of that take alone (within 1e-9 mm), with its own mask, its own
     parameters (two values of r here, so two groups) and its own gap rule (a final gap longer
     than 0.5 s on one take, which the padding of a shorter take must not lengthen)."""
-    from mhad_ext.methods.latent import filter_targets
+    from mhad_ext.methods.kalman import filter_many
 
     xs, masks = [x.copy() for x in takes[0]], [m.copy() for m in takes[1]]
     xs[3][60:64, 2] = np.nan                  # NaN samples as well as masked ones
     masks[6][-20:, 4] = False                 # 20 frames at 30 Hz: blanked by max_gap_s
     filters = [{"fps": FPS, "r": 1600.0 if i % 2 else 900.0} for i in range(len(xs))]
-    got = filter_targets(xs, masks, filters, tobit=tobit)
+    got = filter_many(xs, masks, filters, tobit=tobit)
     for x, mask, f, y in zip(xs, masks, filters, got):
         one = tkf(x, mask=mask, adaptive=True, **f) if tobit else kf(x, mask=mask, **f)
         # bit for bit on the AMD EPYC / OpenBLAS machine it was written on; the batch's other
@@ -391,6 +391,29 @@ def test_filter_targets_equal_one_filter_call_per_take(takes, tobit):
         assert np.array_equal(np.isnan(y), np.isnan(one))
         assert np.nanmax(np.abs(y - one)) < 1e-9
     assert np.isnan(got[6][-20:, 4]).all() and np.isfinite(got[6][-21, 4]).all()
+
+
+@pytest.mark.parametrize("name", ["tkf-r", "tkf-r-keep"])
+def test_tkf_r_of_many_takes_equals_one_call_per_take(model, takes, name):
+    """evaluate runs TKF-R's filter of many takes in one call per group of equal parameters
+    (latent.refined_many): each output equals the method on that take alone within 1e-9 mm,
+    with the same missing samples (two values of r here, so two groups; one take with a final
+    gap longer than 0.5 s, which is missing in both)."""
+    from mhad_ext.methods.registry import METHODS, MethodContext
+
+    m = METHODS[name]
+    assert m.many is not None
+    xs, masks = list(takes[0]), [k.copy() for k in takes[1]]
+    masks[5][-20:, 4] = False                 # 20 frames at 30 Hz: longer than max_gap_s
+    ctxs = [MethodContext(fps=FPS, skeleton=MHAD16, models={"ae": model},
+                          params={"r": 1600.0 if i % 2 else 900.0}) for i in range(len(xs))]
+    many = m.run_many(xs, masks, ctxs)
+    for x, mask, ctx, out in zip(xs, masks, ctxs, many):
+        alone = np.asarray(m.run(x, mask, ctx))
+        assert out.shape == alone.shape == x.shape
+        assert np.array_equal(np.isnan(out), np.isnan(alone))
+        assert np.nanmax(np.abs(out - alone)) < 1e-9
+    assert np.isnan(many[5][-20:, 4]).all() and np.isfinite(many[5][-21, 4]).all()
 
 
 def test_the_reconstruction_is_made_once_for_ae_and_tkf_r(model, motion, monkeypatch):
