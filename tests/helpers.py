@@ -297,3 +297,17 @@ def dask_tasks_done(address: str) -> dict[str, int]:
 
     with Client(address, timeout=30) as client:
         return client.run_on_scheduler(done)
+
+
+def batched_equals_alone(method, xs, masks, ctxs, atol_mm: float = 1e-9) -> list:
+    """``method.run_many`` of the sequences, each output checked against ``method.run`` of its
+    sequence alone: the same shape, the same missing samples and within ``atol_mm``. Returns
+    the batched outputs."""
+    assert method.many is not None, f"{method.name} has no batched form"
+    many = method.run_many(xs, masks, ctxs)
+    for x, mask, ctx, out in zip(xs, masks, ctxs, many):
+        alone = np.asarray(method.run(x, mask, ctx))
+        assert out.shape == alone.shape == np.shape(x)
+        assert np.array_equal(np.isnan(out), np.isnan(alone))
+        assert np.nanmax(np.abs(out - alone)) < atol_mm
+    return many

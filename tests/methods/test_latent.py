@@ -8,6 +8,7 @@ import pytest
 
 torch = pytest.importorskip("torch", reason='PyTorch is the optional extra mhad-ext[enhance]')
 
+from helpers import batched_equals_alone  # noqa: E402
 from motions import walking_figure  # noqa: E402
 
 from mhad_ext.algorithms.metrics import bone_length_error_mm, mpjpe_mm  # noqa: E402
@@ -402,17 +403,11 @@ def test_tkf_r_of_many_takes_equals_one_call_per_take(model, takes, name):
     from mhad_ext.methods.registry import METHODS, MethodContext
 
     m = METHODS[name]
-    assert m.many is not None
     xs, masks = list(takes[0]), [k.copy() for k in takes[1]]
     masks[5][-20:, 4] = False                 # 20 frames at 30 Hz: longer than max_gap_s
     ctxs = [MethodContext(fps=FPS, skeleton=MHAD16, models={"ae": model},
                           params={"r": 1600.0 if i % 2 else 900.0}) for i in range(len(xs))]
-    many = m.run_many(xs, masks, ctxs)
-    for x, mask, ctx, out in zip(xs, masks, ctxs, many):
-        alone = np.asarray(m.run(x, mask, ctx))
-        assert out.shape == alone.shape == x.shape
-        assert np.array_equal(np.isnan(out), np.isnan(alone))
-        assert np.nanmax(np.abs(out - alone)) < 1e-9
+    many = batched_equals_alone(m, xs, masks, ctxs)
     assert np.isnan(many[5][-20:, 4]).all() and np.isfinite(many[5][-21, 4]).all()
 
 

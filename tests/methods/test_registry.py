@@ -2,6 +2,7 @@
 and the batched form of the filter methods."""
 import numpy as np
 import pytest
+from helpers import batched_equals_alone
 from motions import swinging_skeleton
 
 from mhad_ext.core.skeletons import MHAD16
@@ -35,7 +36,6 @@ def test_the_batched_filters_equal_one_call_per_sequence(name):
     r), masks, NaN samples and a final run of missing input longer than max_gap_s (blanked in
     both, and not lengthened by the padding of the shorter sequences)."""
     m = registry.METHODS[name]
-    assert m.many is not None
     xs, masks, ctxs = [], [], []
     for k, n in enumerate((40, 61, 75, 90, 120)):
         rng = np.random.default_rng(60 + k)
@@ -47,10 +47,5 @@ def test_the_batched_filters_equal_one_call_per_sequence(name):
         ctxs.append(MethodContext(fps=30.0, skeleton=MHAD16,
                                   params={"r": 900.0 if k % 2 else 2500.0}))
     masks[1][-20:, 4] = False                      # 20 frames at 30 Hz: longer than 0.5 s
-    many = m.run_many(xs, masks, ctxs)
-    for x, mask, ctx, out in zip(xs, masks, ctxs, many):
-        alone = np.asarray(m.run(x, mask, ctx))
-        assert out.shape == alone.shape == x.shape
-        assert np.array_equal(np.isnan(out), np.isnan(alone))
-        assert np.nanmax(np.abs(out - alone)) < 1e-9
+    many = batched_equals_alone(m, xs, masks, ctxs)
     assert np.isnan(many[1][-20:, 4]).all() and np.isfinite(many[1][-21, 4]).all()
