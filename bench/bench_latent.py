@@ -68,14 +68,14 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     import torch
     import torch.nn.functional as F
 
-    from mhad_ext.methods.latent import BlockDecoder
+    from mhad_ext.methods.latent import BlockDecoder, stream_gap
 
     net = model.network
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     with torch.no_grad():
         kernel = net.unpooled_kernel()
-    reach = BlockDecoder(kernel, net.width // 2, 1).reach
+    reach = stream_gap(net.width // 2, kernel.shape[2])
     n_units = takes * (frames // 2 + reach)
     fast = BlockDecoder(kernel, net.width // 2, n_units)
     units = torch.rand(n_units, net.n_hidden, generator=torch.Generator().manual_seed(0))

@@ -75,17 +75,17 @@ def tkf_r(x, mask, ctx: MethodContext, **options):
 def tkf_r_many(xs, masks, ctxs: list[MethodContext], keep_observed: bool = False) -> list:
     """tkf_r of many sequences: each reconstruction as :func:`tkf_r` makes it, the TKFs batched
     (:func:`~.latent.refined_many`), then each output missing over the input's long gaps."""
-    parts, ys, filters = [], [], []
+    parts, ys, filters, max_gaps_s = [], [], [], []
     for x, mask, ctx in zip(xs, masks, ctxs):
         parts.append(latent.model_joints(x, mask, ctx.models["ae"], ctx.skeleton.joint_names))
         ys.append(reconstruction(x, mask, ctx)[0])
-        filters.append({**filter_kw(ctx, True), "rts": False})
-    outs = latent.refined_many([p[1] for p in parts], [p[2] for p in parts], ys,
-                               [{k: v for k, v in f.items() if k != "max_gap_s"}
-                                for f in filters], keep_observed=keep_observed)
-    return [restore(kalman.limit_gaps(y, latent.valid_samples(x_in, mask_in), f["fps"],
-                                      f["max_gap_s"]))
-            for (_, x_in, mask_in, restore), y, f in zip(parts, outs, filters)]
+        kw = filter_kw(ctx, True)
+        max_gaps_s.append(kw.pop("max_gap_s"))        # applied to the input's gaps, below
+        filters.append({**kw, "rts": False})
+    outs = latent.refined_many([p[1] for p in parts], [p[2] for p in parts], ys, filters,
+                               keep_observed=keep_observed)
+    return [restore(kalman.limit_gaps(y, latent.valid_samples(x_in, mask_in), f["fps"], gap_s))
+            for (_, x_in, mask_in, restore), y, f, gap_s in zip(parts, outs, filters, max_gaps_s)]
 
 
 def _assisted_many(xs, masks, ctxs: list[MethodContext], tobit: bool, **options) -> list:

@@ -478,11 +478,8 @@ def filter_many(xs, masks, filters: list[dict], *, tobit: bool) -> list[np.ndarr
             groups.append((kw, [i]))
     out: list = [None] * len(xs)
     for kw, members in groups:
-        valid = [np.isfinite(xs[i]).all(axis=-1) if masks[i] is None
-                 else np.isfinite(xs[i]).all(axis=-1) & np.asarray(masks[i], bool)
-                 for i in members]
         ys = filter_sequences([xs[i] for i in members], method=tkf if tobit else kf,
-                              masks=valid, **kw)
+                              masks=[_valid_points(xs[i], masks[i]) for i in members], **kw)
         for i, y in zip(members, ys):
             out[i] = y
     return out
@@ -678,6 +675,12 @@ def _check_max_gap(max_gap_s):
             and not isinstance(max_gap_s, bool) and max_gap_s >= 0):
         raise ValueError("max_gap_s must be None or a number of seconds ≥ 0 (inf: bridge every "
                          f"gap), got {max_gap_s!r}.")
+
+
+def _valid_points(x, mask) -> np.ndarray:
+    """(T, J) bool: the point has three finite coordinates and is True in ``mask`` (if given)."""
+    valid = np.isfinite(x).all(axis=-1)
+    return valid if mask is None else valid & expand_mask(mask, valid.shape, "mask")
 
 
 def expand_mask(mask, shape, name):

@@ -40,7 +40,8 @@ measured bones); the input is encoded at the same scale.
 and its gradient. A whole sequence is optimised as one batch (one code for the sequence,
 256 × T/2 units), not frame by frame, and :func:`assisted_many` (what ``mhad_ext evaluate``
 calls) optimises many short takes in one Adam loop, end to end in one stream of hidden units,
-each on its own objective, because a step's fixed cost dominates a 200-frame take (speed: bench/README.md, bench/bench_latent.py).
+each on its own objective, because a step's fixed cost dominates a 200-frame take (speed:
+bench/README.md, bench/bench_latent.py).
 Step size and count were chosen on the published front D-Mocap of subject 2 (11,917 frames)
 with a model trained on CMU + subject 2 mocap (experiments/eval_latent_published.py), never on
 subject 1 (the grid: docs/releases.md). The bone term helps most. The current figures,
@@ -302,10 +303,10 @@ class BlockDecoder:
 
     def __init__(self, kernel: torch.Tensor, padding: int, n_units: int | None = None):
         n_hidden, n_channels, taps = kernel.shape
-        offsets = {(p, m): (p + padding - m) // 2 for p in (0, 1) for m in range(taps)
-                   if (p + padding - m) % 2 == 0}            # output 2s + p reads unit s + offset
+        offsets = _phase_offsets(padding, taps)
         self.first, last = min(offsets.values()), max(offsets.values())
         self.taps = last - self.first + 1
+        self.reach = stream_gap(padding, taps)   # units between two takes of one stream
         self.n_fft = DECODE_FFT_FRAMES
         if n_units is not None:
             n_units = max(int(n_units), 1)
@@ -322,12 +323,6 @@ class BlockDecoder:
         # its conjugate transpose (F, 2 · channels, hidden), the adjoint's convolution
         self.spectrum_h = self.spectrum.mH.resolve_conj().contiguous()
         self.n_channels = n_channels
-
-    @property
-    def reach(self) -> int:
-        """Hidden-unit frames between two takes laid end to end in one stream of units such
-        that no output frame of either reads a unit of the other."""
-        return max(self.first + self.taps - 1, -self.first, 0)
 
     def __call__(self, units: torch.Tensor) -> torch.Tensor:
         """(2S, C) of hidden units (S, H), with its gradient against the units."""
@@ -354,13 +349,28 @@ class BlockDecoder:
         n, c = x.shape
         n_blocks = -(-n_out // self.block)
         padded = torch.nn.functional.pad(x, (0, 0, head, n_blocks * self.block + self.taps
-                                             - 1 - head - n)).contiguous()
+                                             - 1 - head - n))
         blocks = torch.as_strided(padded, (self.n_fft, n_blocks, c), (c, self.block * c, 1))
         spec = torch.from_numpy(scipy.fft.rfft(blocks.numpy(), axis=0))  # (F, blocks, C_in)
         out = torch.matmul(spec, spectrum).numpy()                      # (F, blocks, C_out)
         y = scipy.fft.irfft(out, n=self.n_fft, axis=0)[keep]            # (block, blocks, C_out)
         y = torch.from_numpy(y).transpose(0, 1).reshape(n_blocks * self.block, -1)
         return y[:n_out]
+
+
+def _phase_offsets(padding: int, kernel_taps: int) -> dict:
+    """{(phase p, kernel tap m): offset o}: output frame 2s + p of the stride-2 transposed
+    convolution (padding ``padding``) reads hidden unit s + o through tap m."""
+    return {(p, m): (p + padding - m) // 2 for p in (0, 1) for m in range(kernel_taps)
+            if (p + padding - m) % 2 == 0}
+
+
+def stream_gap(padding: int, kernel_taps: int) -> int:
+    """Hidden-unit frames between two takes laid end to end in one stream of units such that
+    no output frame of either reads a unit of the other (:attr:`BlockDecoder.reach`): the
+    farthest offset an output reads, on either side."""
+    offsets = _phase_offsets(padding, kernel_taps).values()
+    return max(max(offsets), -min(offsets), 0)
 
 
 class _Decode(torch.autograd.Function):
@@ -392,7 +402,7 @@ def _optimise(problems: list[_Latent], model: MotionModel, iterations: int, lr: 
     starts = [0]
     with torch.no_grad():
         kernel = net.unpooled_kernel()
-        gap = BlockDecoder(kernel, net.width // 2, 1).reach
+        gap = stream_gap(net.width // 2, kernel.shape[2])
         for p in problems:
             starts.append(starts[-1] + p.code.shape[1] + gap)
         units = starts.pop()
