@@ -68,7 +68,7 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
     import torch
     import torch.nn.functional as F
 
-    from mhad_ext.methods.latent import BlockDecoder, stream_gap
+    from mhad_ext.methods.latent import DEFAULT_ITERATIONS, BlockDecoder, stream_gap
 
     net = model.network
     threads = torch.get_num_threads()
@@ -121,7 +121,7 @@ def adam_step_costs(model, takes: int, frames: int, repeats: int) -> dict:
             "sgemm_1024_gflops": 2 * 1024 ** 3 / 1e9 / best["sgemm_1024"],
             "products_share_of_step": 2 * best["product"] / best["fft_blocks"],
             "products_of_50_steps_ms_per_frame":
-                1000 * 50 * 2 * best["product"] / (takes * 2 * (frames // 2))}
+                1000 * DEFAULT_ITERATIONS * 2 * best["product"] / (takes * 2 * (frames // 2))}
 
 
 def fewer_steps_mm(model, x, steps) -> dict:

@@ -1,6 +1,7 @@
 """What fewer Adam steps would cost the latent methods' figures on the published front set.
 
-    python bench/bench_latent_steps.py [--model-dir DIR] [--epochs 100] [--threads 2]
+    python bench/bench_latent_steps.py [--model-dir DIR] [--steps 45 40 30] [--threads 2]
+                                       [eval_latent_published.py's training options]
 
 Issue 26.3 asks for TKF-A at ≤ 0.15 ms per frame inside a full evaluation, and suggests "fewer
 iterations where they have converged (a stated tolerance, with the figures unchanged to
@@ -30,7 +31,6 @@ Writes bench/results/latent_steps.json (atomically).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -71,15 +71,13 @@ def largest_mm_change(base: dict, new: dict) -> tuple[float, str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    from eval_latent_published import SHARED, build_data, fold_settings, fold_training, parser
+
+    ap = parser()            # eval_latent_published's training options, --model-dir, --threads
+    ap.description = __doc__.split("\n\n")[0]
     ap.add_argument("--steps", type=int, nargs="+", default=[45, 40, 30])
-    ap.add_argument("--epochs", type=int, default=100)
-    ap.add_argument("--threads", type=int, default=2, help="PyTorch threads")
-    ap.add_argument("--model-dir", help="keep and reuse the two fold models here")
     ap.add_argument("--results", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
-    from eval_latent_published import SHARED, build_data, fold_training
-
     if not (SHARED / "mhad-d-mocap-dev").is_dir() or not (SHARED / "cmu" / "asf_amc").is_dir():
         print(f"skipped: the shared real samples are not at {SHARED} (development machines only)")
         return 0
@@ -96,15 +94,11 @@ def main(argv=None) -> int:
         for m in LATENT for label, opts in table.items()}
     with tempfile.TemporaryDirectory(prefix="latent_steps_") as tmp:
         cmu, published = build_data(Path(tmp))
+        out = Path(args.out) if args.out else Path(tmp) / "evaluation"
         r = evaluate_dataset(published, methods=list(LATENT) + list(extra), cross_subject=True,
-                             out_dir=Path(tmp) / "evaluation", extra_methods=extra,
-                             ae_training={"extra_train": [cmu], "epochs": args.epochs,
-                                          "window_frames": 120, "step_frames": 20,
-                                          "lr": 3e-4, "batch_size": 16, "alpha_l1": 0.01,
-                                          "seed": 0, "train_threads": 1,
-                                          **({"model_dir": Path(args.model_dir)}
-                                             if args.model_dir else {})})
-        counts = json.loads((Path(tmp) / "evaluation" / "report.json").read_text())
+                             out_dir=out, extra_methods=extra,
+                             ae_training=fold_settings(args, cmu))
+        counts = json.loads((out / "report.json").read_text())
     if r["skipped"]:
         print(f"skipped methods: {r['skipped']}", file=sys.stderr)
         return 1

@@ -81,7 +81,18 @@ def fold_training(model) -> dict:
             "seconds": t.get("seconds"), "torch_threads": t.get("torch_threads")}
 
 
-def main(argv=None) -> int:
+def fold_settings(args, cmu: Path) -> dict:
+    """The keywords of ``cross_subject_ae`` (``evaluate_dataset``'s ``ae_training``) for this
+    script's parsed ``args`` and the CMU stage ``cmu``: bench/bench_latent_steps.py trains with
+    them too, so both reuse the fold models of one ``--model-dir``."""
+    return {"extra_train": [cmu], "epochs": args.epochs, "window_frames": args.window,
+            "step_frames": args.step, "lr": args.lr, "batch_size": args.batch_size,
+            "alpha_l1": args.alpha_l1, "seed": args.seed, "train_threads": args.train_threads,
+            "progress": True, **({"model_dir": Path(args.model_dir)} if args.model_dir else {})}
+
+
+def parser() -> argparse.ArgumentParser:
+    """This script's options (bench/bench_latent_steps.py adds its own to them)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--epochs", type=int, default=100)
     ap.add_argument("--batch-size", type=int, default=16)
@@ -99,7 +110,11 @@ def main(argv=None) -> int:
     ap.add_argument("--model-dir", help="keep the fold models here (ae_heldout_S<NN>.pt) and "
                     "reuse those trained on the same data with the same settings")
     ap.add_argument("--out", help="report folder to keep (default: temporary)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     if not (SHARED / "mhad-d-mocap-dev").is_dir() or not (SHARED / "cmu" / "asf_amc").is_dir():
         print(f"skipped: the shared real samples are not at {SHARED} (development machines only)")
         return 0
@@ -113,15 +128,7 @@ def main(argv=None) -> int:
         cmu, published = build_data(Path(tmp))
         out = Path(args.out) if args.out else Path(tmp) / "evaluation"
         r = evaluate_dataset(published, methods=METHODS, cross_subject=True, out_dir=out,
-                             ae_training={"extra_train": [cmu], "epochs": args.epochs,
-                                          "window_frames": args.window,
-                                          "step_frames": args.step, "lr": args.lr,
-                                          "batch_size": args.batch_size,
-                                          "alpha_l1": args.alpha_l1, "seed": args.seed,
-                                          "train_threads": args.train_threads,
-                                          "progress": True,
-                                          **({"model_dir": Path(args.model_dir)}
-                                             if args.model_dir else {})})
+                             ae_training=fold_settings(args, cmu))
     if r["skipped"]:
         print(f"skipped methods: {r['skipped']}", file=sys.stderr)
         return 1
